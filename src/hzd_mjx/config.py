@@ -1,0 +1,325 @@
+"""Typed, frozen configuration: nested dataclasses loaded from YAML presets, overridable by `a.b=v`.
+
+A preset (configs/NAME.yaml) only lists what differs from the defaults below. Unknown keys and bad
+values raise `ConfigError` with a one-line message naming the key, before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import types
+import typing
+from typing import Any
+
+import yaml
+
+Range = tuple[float, float]
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is wrong; the message names the key."""
+
+
+def _check(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise ConfigError(f"config: {key}: {message}")
+
+
+def _check_range(value: Range, key: str) -> None:
+    _check(len(value) == 2 and value[0] <= value[1], key, f"expected [low, high] with low <= high, got {list(value)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The walking task (paper Section III-E) and the physics it runs on."""
+
+    model_variant: str = "feet"  # collision model for training: 'feet' (foot blades only) or 'full'
+    physics_dt_s: float = 0.0005  # paper: 2 kHz physics and PD
+    control_dt_s: float = 0.001  # policy / controller tick; paper: 1 kHz
+    episode_steps: int = 10000  # physics steps per episode; paper: 10000
+    solver_iterations: int = 4  # Newton iterations (MJX cost grows with them)
+    ls_iterations: int = 8  # line-search iterations
+    # Commands (heading frame), sampled uniformly; paper: vx in [-0.5, 1.0], vy in [-0.3, 0.3].
+    command_vx_range: Range = (-0.5, 1.0)
+    command_vy_range: Range = (-0.3, 0.3)
+    command_resample_s: float = 0.0  # > 0: draw a new command every this many seconds
+    # Reset near the standing pose.
+    init_joint_noise_rad: float = 0.02
+    init_height_noise_m: float = 0.01
+    # Random pushes on the pelvis during training (none by default: the paper trains without).
+    push_probability: float = 0.0
+    push_force_range_N: Range = (0.0, 50.0)
+    push_duration_s: float = 0.1
+    push_time_range_s: Range = (1.0, 3.0)
+    # Early termination, Eq. (15).
+    max_abs_angle_rad: float = 0.5
+    pelvis_height_range_m: Range = (0.75, 1.1)
+    min_foot_distance_m: float = 0.05
+
+    def check(self, prefix: str = "env") -> None:
+        _check(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
+        _check(self.physics_dt_s > 0, f"{prefix}.physics_dt_s", "must be > 0")
+        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s", "must be >= physics_dt_s")
+        ratio = self.control_dt_s / self.physics_dt_s
+        _check(abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s", "must be a whole multiple of physics_dt_s")
+        _check(self.episode_steps > 0, f"{prefix}.episode_steps", "must be > 0")
+        _check(self.episode_steps % self.substeps == 0, f"{prefix}.episode_steps", f"must be a multiple of the {self.substeps} physics steps per control tick")
+        _check(self.solver_iterations >= 1, f"{prefix}.solver_iterations", "must be >= 1")
+        _check(self.ls_iterations >= 1, f"{prefix}.ls_iterations", "must be >= 1")
+        for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
+            _check_range(getattr(self, name), f"{prefix}.{name}")
+        _check(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
+        _check(0.0 <= self.push_probability <= 1.0, f"{prefix}.push_probability", "must be in [0, 1]")
+        _check(self.push_duration_s >= 0, f"{prefix}.push_duration_s", "must be >= 0")
+        _check(self.init_joint_noise_rad >= 0, f"{prefix}.init_joint_noise_rad", "must be >= 0")
+        _check(self.init_height_noise_m >= 0, f"{prefix}.init_height_noise_m", "must be >= 0")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control tick."""
+        return int(round(self.control_dt_s / self.physics_dt_s))
+
+    @property
+    def num_ticks(self) -> int:
+        """Control ticks per episode."""
+        return self.episode_steps // self.substeps
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Eqs. (13, 14): r = w^T r with 8 named terms. Each term lies in [0, 1] (exp(-scale * error^2))."""
+
+    # Weights, one per term, in the paper's order.
+    vx: float = 0.2
+    vy: float = 0.15
+    height: float = 0.1
+    torque: float = 0.1
+    com: float = 0.1
+    orientation: float = 0.15
+    angvel: float = 0.1
+    foot_distance: float = 0.1
+    # Error scales (1 / characteristic error^2) and targets.
+    vx_scale: float = 10.0  # 1/(m/s)^2
+    vy_scale: float = 10.0
+    height_scale: float = 100.0  # 1/m^2
+    height_target_m: float = 0.95
+    torque_scale: float = 1e-4  # 1/(N m)^2, on the mean squared joint torque
+    com_scale: float = 100.0  # 1/m^2, on the COM's horizontal distance from the feet's midpoint
+    orientation_scale: float = 20.0  # 1/rad^2, on roll^2 + pitch^2 + yaw^2
+    angvel_scale: float = 1.0  # 1/(rad/s)^2
+    foot_distance_target_m: float = 0.27
+    foot_distance_scale: float = 100.0  # 1/m^2
+    alive_bonus: float = 0.0  # added every tick while not fallen
+
+    TERMS: typing.ClassVar[tuple[str, ...]] = ("vx", "vy", "height", "torque", "com", "orientation", "angvel", "foot_distance")
+
+    def check(self, prefix: str = "reward") -> None:
+        for field in dataclasses.fields(self):
+            if field.name.endswith("_scale"):
+                _check(getattr(self, field.name) >= 0, f"{prefix}.{field.name}", "must be >= 0")
+
+    def weights(self) -> dict[str, float]:
+        return {name: getattr(self, name) for name in self.TERMS}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """The HZD-inspired controller (Sections II-B, III). Filled in with the controller."""
+
+    step_time_s: float = 0.35  # t_step in Eq. (3)
+    touchdown_swap: bool = False  # swap legs at swing-foot touchdown (after tau > 0.5) instead of tau = 1
+
+    def check(self, prefix: str = "controller") -> None:
+        _check(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """The 12 -> 32x4 -> 45 network. Filled in with the policy."""
+
+    hidden_sizes: tuple[int, ...] = (32, 32, 32, 32)
+
+    def check(self, prefix: str = "policy") -> None:
+        _check(all(h > 0 for h in self.hidden_sizes), f"{prefix}.hidden_sizes", "must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class ESConfig:
+    """OpenAI-ES (Salimans et al. 2017) with antithetic pairs and centred ranks."""
+
+    population_size: int = 64  # members per generation (pairs * 2); must divide over devices/processes
+    sigma: float = 0.02
+    sigma_decay: float = 1.0  # sigma *= decay each generation
+    sigma_min: float = 0.001
+    learning_rate: float = 0.01
+    learning_rate_decay: float = 1.0  # multiplicative per generation
+    learning_rate_min: float = 0.0
+    weight_decay: float = 0.005
+    episodes_per_member: int = 1
+
+    def check(self, prefix: str = "es") -> None:
+        _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size", f"must be an even number >= 2, got {self.population_size}")
+        _check(self.sigma > 0, f"{prefix}.sigma", f"must be > 0, got {self.sigma}")
+        _check(0 < self.sigma_decay <= 1, f"{prefix}.sigma_decay", "must be in (0, 1]")
+        _check(self.sigma_min >= 0, f"{prefix}.sigma_min", "must be >= 0")
+        _check(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
+        _check(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
+        _check(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
+        _check(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The host loop: backend, length, checkpoints."""
+
+    backend: str = "auto"  # 'auto' (mjx on GPU, native on CPU), 'native' or 'mjx'
+    num_generations: int = 300
+    seed: int = 0
+    checkpoint_every: int = 10  # generations
+    keep_checkpoints: int = 3
+    num_threads: int = 0  # native backend threads; 0 = all cores
+    init_params: str = ""  # optional warm start: a checkpoint or run directory of this project
+
+    def check(self, prefix: str = "train") -> None:
+        _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
+        _check(self.num_generations >= 1, f"{prefix}.num_generations", "must be >= 1")
+        _check(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
+        _check(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
+        _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    env: EnvConfig = EnvConfig()
+    reward: RewardConfig = RewardConfig()
+    controller: ControllerConfig = ControllerConfig()
+    policy: PolicyConfig = PolicyConfig()
+    es: ESConfig = ESConfig()
+    train: TrainConfig = TrainConfig()
+
+    def check(self) -> None:
+        for field in dataclasses.fields(self):
+            getattr(self, field.name).check(field.name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading, overrides, saving.
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    """Converts a YAML value to the field's annotated type, or raises ConfigError naming the key."""
+    origin = typing.get_origin(annotation)
+    if annotation is bool:
+        _check(isinstance(value, bool), key, f"expected true/false, got {value!r}")
+        return value
+    if annotation is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
+        return value
+    if annotation is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key, f"expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(annotation)
+        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        _check(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin in (typing.Union, types.UnionType):
+        raise TypeError(f"unsupported config annotation {annotation} at {key}")
+    raise TypeError(f"unsupported config annotation {annotation} at {key}")
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    _check(isinstance(data, dict), prefix or "config", f"expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else str(name)
+        _check(name in fields, key, "unknown key")
+        annotation = hints[name]
+        if dataclasses.is_dataclass(annotation):
+            kwargs[name] = _build(annotation, value, key)
+        else:
+            kwargs[name] = _coerce(value, annotation, key)
+    return cls(**kwargs)
+
+
+def _merge(base: dict, update: dict) -> dict:
+    merged = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def parse_override(text: str) -> dict:
+    """'es.sigma=0.05' -> {'es': {'sigma': 0.05}} (the value is parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"config: override {text!r}: expected KEY=VALUE, e.g. es.sigma=0.05")
+    key, raw = text.split("=", 1)
+    value = yaml.safe_load(raw) if raw.strip() else ""
+    out: dict = value
+    for part in reversed(key.strip().split(".")):
+        out = {part: out}
+    return out
+
+
+def to_dict(config: Config) -> dict:
+    """The resolved config as plain YAML-able data (tuples become lists)."""
+
+    def convert(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple):
+            return [convert(v) for v in value]
+        return value
+
+    return convert(config)
+
+
+def from_dict(data: dict) -> Config:
+    config = _build(Config, data or {}, "")
+    config.check()
+    return config
+
+
+PRESET_DIR = pathlib.Path(__file__).resolve().parents[2] / "configs"
+
+
+def resolve_preset(name_or_path: str | pathlib.Path) -> pathlib.Path:
+    """A YAML path, or the name of a preset in configs/ ('smoke' -> configs/smoke.yaml)."""
+    path = pathlib.Path(name_or_path)
+    if path.exists():
+        return path
+    candidate = PRESET_DIR / f"{name_or_path}.yaml"
+    if candidate.exists():
+        return candidate
+    raise ConfigError(f"config: no such config file or preset: {name_or_path}")
+
+
+def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
+    """Defaults <- YAML file (if any) <- overrides; validated."""
+    data: dict = {}
+    if path is not None:
+        resolved = resolve_preset(path)
+        try:
+            loaded = yaml.safe_load(resolved.read_text())
+        except yaml.YAMLError as error:
+            raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
+        data = loaded or {}
+        _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
+    for text in overrides:
+        data = _merge(data, parse_override(text))
+    return from_dict(data)
+
+
+def save_config(config: Config, path: str | pathlib.Path) -> None:
+    pathlib.Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
