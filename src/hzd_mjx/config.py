@@ -116,7 +116,7 @@ class RewardConfig:
 
     def check(self, prefix: str = "reward") -> None:
         for field in dataclasses.fields(self):
-            if field.name.endswith("_scale"):
+            if field.name.endswith("_scale") or field.name in self.TERMS or field.name == "alive_bonus":
                 _check(getattr(self, field.name) >= 0, f"{prefix}.{field.name}", "must be >= 0")
 
     def weights(self) -> dict[str, float]:
@@ -125,23 +125,95 @@ class RewardConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
-    """The HZD-inspired controller (Sections II-B, III). Filled in with the controller."""
+    """The HZD-inspired controller (Sections II-B, III) and the bounds of the policy's 45 outputs.
+
+    Per-joint tuples follow the leg's motor joints (hip roll, hip yaw, hip pitch, knee, foot), shared by
+    both legs. Bezier bounds follow the 8 roles (stance hip roll, yaw, pitch, knee, then swing hip roll,
+    yaw, pitch, knee) in *role coordinates*: joint angles as if the right leg were the stance leg, so
+    they must lie inside the right leg's range for stance roles and the left leg's for swing roles.
+    """
 
     step_time_s: float = 0.35  # t_step in Eq. (3)
     touchdown_swap: bool = False  # swap legs at swing-foot touchdown (after tau > 0.5) instead of tau = 1
+    touchdown_height_m: float = 0.02  # swing foot-blade point below this height = touchdown
+    # Joint-side PD stiffness, fixed (the policy sets the damping). N m / rad.
+    kp: tuple[float, ...] = (400.0, 400.0, 400.0, 400.0, 100.0)
+    # Eq. (10): bounds of the free Bezier coefficients alpha[1..4], rad, role order (see above).
+    # Joint ranges (deg): right hip roll -22.5..15, left -15..22.5; yaw -22.5..22.5; hip pitch
+    # -50..80; knee -164..-37.
+    alpha_bounds_rad: tuple[Range, ...] = (
+        (-0.15, 0.15),  # stance hip roll
+        (-0.15, 0.15),  # stance hip yaw
+        (0.1, 1.0),  # stance hip pitch
+        (-1.6, -0.8),  # stance knee
+        (-0.15, 0.25),  # swing hip roll
+        (-0.15, 0.15),  # swing hip yaw
+        (0.2, 1.2),  # swing hip pitch
+        (-2.2, -0.9),  # swing knee
+    )
+    # Bounds of the policy's PD damping Kd, per leg motor joint, N m s / rad.
+    kd_bounds: tuple[Range, ...] = ((2.0, 20.0), (2.0, 20.0), (2.0, 20.0), (2.0, 20.0), (0.5, 5.0))
+    # Eqs. (4, 5): K_fp = [Kpx, Kdx, Kpy, Kdy], rad per m/s; >= 0 (positive gains stabilise).
+    kfp_bounds: tuple[Range, ...] = ((0.0, 0.5), (0.0, 0.3), (0.0, 0.5), (0.0, 0.3))
+    # Eqs. (6, 7): K_t = [Kp_roll N m/rad, Kd_roll N m s/rad, Kp_pitch N m/rad, Kd_pitch N m s/rad].
+    kt_bounds: tuple[Range, ...] = ((0.0, 300.0), (0.0, 30.0), (0.0, 300.0), (0.0, 30.0))
+    # Foot-placement offsets ramp in smoothly over this fraction of the step after tau = 0.5.
+    foot_placement_ramp: float = 0.2
+    # Eq. (8): level swing foot when q_foot = pelvis pitch - (hip pitch + knee + shin + tarsus) + this.
+    # Derived from Cassie's geometry (toe-heel line level at that sum); a test checks it with FK.
+    ankle_offset_rad: float = -0.8726646259971648  # -50 deg
 
     def check(self, prefix: str = "controller") -> None:
         _check(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
+        _check(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
+        _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
+        _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
+        for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):
+            bounds = getattr(self, name)
+            _check(len(bounds) == count, f"{prefix}.{name}", f"expected {count} [low, high] pairs, got {len(bounds)}")
+            for i, bound in enumerate(bounds):
+                _check_range(bound, f"{prefix}.{name}[{i}]")
+        for name in ("kd_bounds", "kfp_bounds", "kt_bounds"):
+            for i, bound in enumerate(getattr(self, name)):
+                _check(bound[0] >= 0, f"{prefix}.{name}[{i}]", f"gains must be >= 0, got low {bound[0]}")
+        _check(0 < self.foot_placement_ramp <= 0.5, f"{prefix}.foot_placement_ramp", "must be in (0, 0.5]")
+        _check(abs(self.ankle_offset_rad) < 3.2, f"{prefix}.ankle_offset_rad", "must be an angle in rad, |value| < pi")
 
 
 @dataclasses.dataclass(frozen=True)
 class PolicyConfig:
-    """The 12 -> 32x4 -> 45 network. Filled in with the policy."""
+    """The 12 -> 32x4 -> 45 network (Section III-B) and the ranges that normalise its inputs.
+
+    Each input x becomes (x - low) / (high - low) - 0.5, clipped to [-0.5, 0.5]. Velocities are in the
+    pelvis heading frame; the desired and the step-averaged velocity share a range.
+    """
 
     hidden_sizes: tuple[int, ...] = (32, 32, 32, 32)
+    final_layer_scale: float = 0.01  # init: last layer's weights times this, so outputs start near 0.5
+    vx_range_mps: Range = (-1.0, 1.5)  # desired and step-averaged forward velocity
+    vy_range_mps: Range = (-0.5, 0.5)  # desired and step-averaged lateral velocity
+    error_vx_range_mps: Range = (-1.0, 1.0)  # step-averaged velocity error (actual - desired)
+    error_vy_range_mps: Range = (-0.5, 0.5)
+    roll_range_rad: Range = (-0.5, 0.5)  # pelvis ZYX Euler angles
+    pitch_range_rad: Range = (-0.5, 0.5)
+    yaw_range_rad: Range = (-0.5, 0.5)
+    roll_rate_range_radps: Range = (-3.0, 3.0)  # Euler angle rates
+    pitch_rate_range_radps: Range = (-3.0, 3.0)
+    yaw_rate_range_radps: Range = (-3.0, 3.0)
+
+    INPUT_RANGES: typing.ClassVar[tuple[str, ...]] = (
+        "vx_range_mps", "vy_range_mps", "error_vx_range_mps", "error_vy_range_mps", "roll_range_rad", "pitch_range_rad",
+        "yaw_range_rad", "roll_rate_range_radps", "pitch_rate_range_radps", "yaw_rate_range_radps",
+    )
 
     def check(self, prefix: str = "policy") -> None:
+        _check(len(self.hidden_sizes) >= 1, f"{prefix}.hidden_sizes", "needs at least one hidden layer")
         _check(all(h > 0 for h in self.hidden_sizes), f"{prefix}.hidden_sizes", "must be positive")
+        _check(self.final_layer_scale > 0, f"{prefix}.final_layer_scale", "must be > 0")
+        for name in self.INPUT_RANGES:
+            value = getattr(self, name)
+            _check_range(value, f"{prefix}.{name}")
+            _check(value[0] < value[1], f"{prefix}.{name}", f"expected low < high, got {list(value)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +237,7 @@ class ESConfig:
         _check(self.sigma_min >= 0, f"{prefix}.sigma_min", "must be >= 0")
         _check(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
         _check(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
+        _check(self.learning_rate_min >= 0, f"{prefix}.learning_rate_min", "must be >= 0")
         _check(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
         _check(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
 

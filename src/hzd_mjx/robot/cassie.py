@@ -255,3 +255,18 @@ def pd_actuator_ids(model: mujoco.MjModel) -> np.ndarray:
     """(3, 10) actuator ids of the u0, kp and kd servos of each motor joint (names.MOTOR_JOINTS order)."""
     return np.array([[names.actuator_id(model, f"{joint}/pd-{suffix}") for joint in names.MOTOR_JOINTS]
                      for suffix in ("u0", "kp", "kd")])
+
+
+def candidate_contact_pairs(model: mujoco.MjModel) -> list[tuple[int, int]]:
+    """Geom pairs that contype/conaffinity let collide, after MuJoCo's same-body and parent-child filters."""
+    pairs = []
+    for a in range(model.ngeom):
+        for b in range(a + 1, model.ngeom):
+            if not ((model.geom_contype[a] & model.geom_conaffinity[b]) or (model.geom_contype[b] & model.geom_conaffinity[a])):
+                continue
+            body_a, body_b = model.geom_bodyid[a], model.geom_bodyid[b]
+            related = model.body_parentid[body_a] == body_b or model.body_parentid[body_b] == body_a
+            if body_a == body_b or (0 not in (body_a, body_b) and related):
+                continue
+            pairs.append((a, b))
+    return pairs

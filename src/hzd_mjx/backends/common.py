@@ -1,0 +1,53 @@
+"""What both physics backends share: the training model and the batched, jitted task functions."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mujoco
+
+from hzd_mjx.config import Config
+from hzd_mjx.robot import cassie, names
+from hzd_mjx.task import core, episode as episode_lib, observation
+
+
+def make_training_model(config: Config, model_xml: str | None = None) -> mujoco.MjModel:
+    """The model a backend steps: Cassie (or the MJCF at model_xml) with the PD servos added."""
+    env = config.env
+    if model_xml is None:
+        spec = cassie.make_spec(env.model_variant, env.physics_dt_s, env.solver_iterations, env.ls_iterations)
+    else:
+        spec = mujoco.MjSpec.from_file(str(model_xml))
+        spec.option.timestep = env.physics_dt_s
+    return cassie.add_pd_actuators(spec).compile()
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelIndex:
+    """Static ids of one compiled model."""
+
+    layout: names.Layout
+    servo_ids: np.ndarray  # (3, 10) actuator ids of the u0/kp/kd servos
+    standing_qpos: np.ndarray  # (nq,)
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel) -> "ModelIndex":
+        return cls(names.make_layout(model), cassie.pd_actuator_ids(model), cassie.standing_qpos(model))
+
+
+def robot_from_arrays(index: ModelIndex, time_s, qpos, qvel, site_xpos, subtree_com):
+    return observation.robot_state(index.layout, time_s, qpos, qvel, site_xpos, subtree_com)
+
+
+def batch_episodes(task: core.Task, keys: jax.Array) -> episode_lib.Episode:
+    """(N,) keys -> (N,) episodes; the same key gives the same episode on every backend."""
+    return jax.vmap(task.sample_episode)(keys)
+
+
+def batch_initial_qpos(index: ModelIndex, episodes: episode_lib.Episode) -> jax.Array:
+    standing = jnp.asarray(index.standing_qpos, jnp.float32)
+    return jax.vmap(lambda e: episode_lib.initial_qpos(standing, index.layout, e))(episodes)

@@ -1,0 +1,105 @@
+"""MJX backend for GPUs: a whole batch of rollouts as one XLA program.
+
+One rollout = `lax.scan` over control ticks of [task tick -> `substeps` x `mjx.step`]; a population =
+`vmap(rollout)`; the caller jits it (alone, or fused with ES ask/tell into one generation program).
+Terminated rollouts are frozen (their state stops changing) and stop accumulating reward.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mujoco
+from mujoco import mjx
+
+from hzd_mjx.backends import common
+from hzd_mjx.config import Config
+from hzd_mjx.task import core, episode as episode_lib
+
+
+@dataclasses.dataclass
+class MjxBackend:
+    """Batched, jitted MJX rollouts. `rollout_fn` is pure: (thetas (N,P), keys (N,)) -> RolloutResult."""
+
+    config: Config
+    model: mujoco.MjModel | None = None
+
+    def __post_init__(self) -> None:
+        if self.model is None:
+            self.model = common.make_training_model(self.config)
+        self.index = common.ModelIndex.of(self.model)
+        self.task = core.make_task(self.config, self.index.layout)
+        self.mjx_model = mjx.put_model(self.model)
+        self._evaluate = jax.jit(self.rollout_fn)
+        self.num_diverged = 0
+
+    # -----------------------------------------------------------------------------------------
+    def _robot(self, data: mjx.Data, tick: jax.Array):
+        time_s = tick.astype(jnp.float32) * self.config.env.control_dt_s
+        return common.robot_from_arrays(self.index, time_s, data.qpos, data.qvel, data.site_xpos, data.subtree_com)
+
+    def initial_data(self, episode: episode_lib.Episode) -> mjx.Data:
+        qpos = episode_lib.initial_qpos(jnp.asarray(self.index.standing_qpos, jnp.float32), self.index.layout, episode)
+        data = mjx.make_data(self.mjx_model).replace(qpos=qpos)
+        return mjx.forward(self.mjx_model, data)
+
+    def single_rollout(self, theta: jax.Array, episode: episode_lib.Episode, num_ticks: int | None = None,
+                       record: bool = False):
+        """ONE rollout: (theta (P,), episode) -> (RolloutResult, pelvis positions (T, 3) if record else None)."""
+        env = self.config.env
+        num_ticks = env.num_ticks if num_ticks is None else num_ticks
+        task, model = self.task, self.mjx_model
+        servo_ids = jnp.asarray(self.index.servo_ids)
+        pelvis = self.index.layout.pelvis_body
+        data = self.initial_data(episode)
+        carry = task.start(theta, episode, self._robot(data, jnp.asarray(0)))
+
+        def physics_step(_, d):
+            return mjx.step(model, d)
+
+        def tick(state, tick_index):
+            data, carry = state
+            finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+            robot = self._robot(data, tick_index)
+            carry, servo, force = task.tick(theta, carry, robot, episode, finite)
+            stepped = data.replace(ctrl=data.ctrl.at[servo_ids].set(servo),
+                                   xfrc_applied=data.xfrc_applied.at[pelvis, :3].set(force))
+            stepped = jax.lax.fori_loop(0, env.substeps, physics_step, stepped)
+            data = jax.tree.map(lambda new, old: jnp.where(carry.alive, new, old), stepped, data)
+            return (data, carry), (robot.pelvis_pos if record else None)
+
+        (_, carry), pelvis_path = jax.lax.scan(tick, (data, carry), jnp.arange(num_ticks))
+        return task.result(carry), pelvis_path
+
+    def rollout_fn(self, thetas: jax.Array, keys: jax.Array) -> core.RolloutResult:
+        """Pure and jittable: N rollouts, member i from thetas[i] with reset key keys[i]."""
+        episodes = common.batch_episodes(self.task, keys)
+        results, _ = jax.vmap(lambda theta, episode: self.single_rollout(theta, episode))(thetas, episodes)
+        return results
+
+    def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
+        """Host-side convenience: the jitted rollout_fn, results as numpy, with a warning on divergence."""
+        result = jax.tree.map(np.asarray, self._evaluate(jnp.asarray(thetas, jnp.float32), keys))
+        diverged = int(result.diverged.sum())
+        if diverged:
+            self.num_diverged += diverged
+            import warnings
+
+            warnings.warn(f"mjx backend: {diverged} rollout(s) diverged (NaN/inf) and count as falls with the worst "
+                          f"return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=2)
+        return result
+
+    @functools.cached_property
+    def record_fn(self):
+        """jitted (thetas (N,P), episodes, num_ticks static) -> (results, pelvis positions (N, T, 3))."""
+
+        @functools.partial(jax.jit, static_argnums=2)
+        def run(thetas, episodes, num_ticks):
+            return jax.vmap(lambda t, e: self.single_rollout(t, e, num_ticks, record=True))(thetas, episodes)
+
+        return run

@@ -1,0 +1,1 @@
+"""The walking task (paper Section III-E): episodes, observation, reward, termination, one control tick."""

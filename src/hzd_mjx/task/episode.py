@@ -1,0 +1,101 @@
+"""One episode's randomness: initial-pose noise, the command schedule and the push schedule.
+
+Everything a rollout draws comes from one key through `sample_episode`, on every backend, so two rollouts
+with the same key (the two members of an antithetic ES pair) see the same start, commands and pushes.
+Evaluation scenarios build the same struct from a file (`from_schedules`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from hzd_mjx.config import EnvConfig
+from hzd_mjx.robot import names
+
+NUM_NOISY_JOINTS = 8  # hip roll, yaw, pitch and knee of both legs get initial noise
+
+
+@struct.dataclass
+class Episode:
+    """Schedules of one rollout. Rows are sorted by start time; unused push rows have zero force."""
+
+    joint_noise_rad: jax.Array  # (8,) added to hip roll/yaw/pitch and knee (names.MOTOR_JOINTS minus feet)
+    height_noise_m: jax.Array  # () added to the pelvis height
+    command_t_s: jax.Array  # (S,) start time of each command segment; the first is 0
+    command: jax.Array  # (S, 2) desired (vx, vy) in the heading frame, m/s
+    push_t_s: jax.Array  # (K,) start of each push
+    push_duration_s: jax.Array  # (K,)
+    push_force_N: jax.Array  # (K, 3) world-frame force on the pelvis
+
+
+NOISY_MOTOR_INDEX = np.array([i for i, j in enumerate(names.MOTOR_JOINTS) if not j.endswith("foot")])
+
+
+def num_command_segments(cfg: EnvConfig) -> int:
+    duration_s = cfg.episode_steps * cfg.physics_dt_s
+    if cfg.command_resample_s <= 0:
+        return 1
+    return max(1, math.ceil(duration_s / cfg.command_resample_s - 1e-9))
+
+
+def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
+    """Draws one training episode: uniform commands, an optional random push (paper: none)."""
+    key_joint, key_height, key_vx, key_vy, key_push, key_push_t, key_push_f, key_push_dir = jax.random.split(key, 8)
+    num_segments = num_command_segments(cfg)
+    vx = jax.random.uniform(key_vx, (num_segments,), minval=cfg.command_vx_range[0], maxval=cfg.command_vx_range[1])
+    vy = jax.random.uniform(key_vy, (num_segments,), minval=cfg.command_vy_range[0], maxval=cfg.command_vy_range[1])
+    pushed = jax.random.bernoulli(key_push, cfg.push_probability)
+    magnitude = jax.random.uniform(key_push_f, minval=cfg.push_force_range_N[0], maxval=cfg.push_force_range_N[1])
+    heading = jax.random.uniform(key_push_dir, minval=-jnp.pi, maxval=jnp.pi)
+    force = jnp.where(pushed, magnitude, 0.0) * jnp.array([jnp.cos(heading), jnp.sin(heading), 0.0])
+    return Episode(
+        joint_noise_rad=cfg.init_joint_noise_rad * jax.random.uniform(key_joint, (NUM_NOISY_JOINTS,), minval=-1.0, maxval=1.0),
+        height_noise_m=cfg.init_height_noise_m * jax.random.uniform(key_height, (), minval=-1.0, maxval=0.0),
+        command_t_s=jnp.arange(num_segments, dtype=jnp.float32) * max(cfg.command_resample_s, 0.0),
+        command=jnp.stack([vx, vy], axis=-1),
+        push_t_s=jax.random.uniform(key_push_t, (1,), minval=cfg.push_time_range_s[0], maxval=cfg.push_time_range_s[1]),
+        push_duration_s=jnp.full((1,), cfg.push_duration_s),
+        push_force_N=force[None, :],
+    )
+
+
+def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
+    """An evaluation episode without noise: commands (S, 3) rows [t, vx, vy]; pushes (K, 5) [t, dur, fx, fy, fz]."""
+    commands = np.asarray(commands, dtype=np.float32).reshape(-1, 3)
+    pushes = np.asarray(pushes, dtype=np.float32).reshape(-1, 5)
+    if pushes.shape[0] == 0:
+        pushes = np.zeros((1, 5), dtype=np.float32)
+    return Episode(
+        joint_noise_rad=jnp.zeros(NUM_NOISY_JOINTS),
+        height_noise_m=jnp.zeros(()),
+        command_t_s=jnp.asarray(commands[:, 0]),
+        command=jnp.asarray(commands[:, 1:3]),
+        push_t_s=jnp.asarray(pushes[:, 0]),
+        push_duration_s=jnp.asarray(pushes[:, 1]),
+        push_force_N=jnp.asarray(pushes[:, 2:5]),
+    )
+
+
+def command_at(episode: Episode, time_s: jax.Array) -> jax.Array:
+    """(2,) the command in force at time_s (piecewise constant)."""
+    index = jnp.sum(episode.command_t_s <= time_s) - 1
+    return episode.command[jnp.clip(index, 0, episode.command.shape[0] - 1)]
+
+
+def push_force_at(episode: Episode, time_s: jax.Array) -> jax.Array:
+    """(3,) the sum of the pushes active at time_s, N."""
+    active = (time_s >= episode.push_t_s) & (time_s < episode.push_t_s + episode.push_duration_s)
+    return jnp.sum(jnp.where(active[:, None], episode.push_force_N, 0.0), axis=0)
+
+
+def initial_qpos(standing_qpos: jax.Array, layout: names.Layout, episode: Episode) -> jax.Array:
+    """The standing keyframe with the episode's joint and height noise added."""
+    motor_qpos = layout.joint_qpos[list(names.MOTOR_IN_JOINTS)][NOISY_MOTOR_INDEX]
+    qpos = jnp.asarray(standing_qpos)
+    qpos = qpos.at[motor_qpos].add(episode.joint_noise_rad.astype(qpos.dtype))
+    return qpos.at[2].add(episode.height_noise_m.astype(qpos.dtype))

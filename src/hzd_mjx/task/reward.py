@@ -1,0 +1,94 @@
+"""Eqs. (13, 14): r = w^T r with 8 named terms, each exp(-scale * error^2) in [0, 1].
+
+`TERMS` pairs each term name with its function; `RewardConfig` has a weight field of the same name
+(a test checks the one-to-one match). Every term is a pure function of one robot's state.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from hzd_mjx.config import RewardConfig
+from hzd_mjx.hzd import frames
+from hzd_mjx.types import RobotState
+
+TermFn = Callable[[RewardConfig, RobotState, jax.Array, jax.Array], jax.Array]
+
+
+def _kernel(scale: float, squared_error: jax.Array) -> jax.Array:
+    return jnp.exp(-scale * squared_error)
+
+
+def _heading(robot: RobotState) -> tuple[jax.Array, jax.Array]:
+    rpy = frames.quat_to_rpy(robot.pelvis_quat)
+    return rpy, frames.heading_velocity(robot.pelvis_linvel, rpy[2])
+
+
+def vx_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """Longitudinal velocity (heading frame) against the command."""
+    _, velocity = _heading(robot)
+    return _kernel(cfg.vx_scale, (velocity[0] - command[0]) ** 2)
+
+
+def vy_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """Lateral velocity (heading frame) against the command."""
+    _, velocity = _heading(robot)
+    return _kernel(cfg.vy_scale, (velocity[1] - command[1]) ** 2)
+
+
+def pelvis_height(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    return _kernel(cfg.height_scale, (robot.pelvis_pos[2] - cfg.height_target_m) ** 2)
+
+
+def torque_effort(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """Energy: the mean squared joint torque (10 motors), N m."""
+    return _kernel(cfg.torque_scale, jnp.mean(torque**2))
+
+
+def centre_of_mass(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """The COM's horizontal distance from the midpoint of the feet."""
+    midpoint = jnp.mean(robot.foot_pos[:, :2], axis=0)
+    return _kernel(cfg.com_scale, jnp.sum((robot.com_pos[:2] - midpoint) ** 2))
+
+
+def orientation(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """Upright, heading kept: roll^2 + pitch^2 + yaw^2."""
+    rpy, _ = _heading(robot)
+    return _kernel(cfg.orientation_scale, jnp.sum(rpy**2))
+
+
+def angular_velocity(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    return _kernel(cfg.angvel_scale, jnp.sum(robot.pelvis_angvel**2))
+
+
+def foot_distance(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """Lateral distance between the feet (heading frame) against a hip-width target."""
+    rpy, _ = _heading(robot)
+    delta = robot.foot_pos[0, :2] - robot.foot_pos[1, :2]
+    lateral = -jnp.sin(rpy[2]) * delta[0] + jnp.cos(rpy[2]) * delta[1]
+    return _kernel(cfg.foot_distance_scale, (lateral - cfg.foot_distance_target_m) ** 2)
+
+
+TERMS: dict[str, TermFn] = {
+    "vx": vx_tracking,
+    "vy": vy_tracking,
+    "height": pelvis_height,
+    "torque": torque_effort,
+    "com": centre_of_mass,
+    "orientation": orientation,
+    "angvel": angular_velocity,
+    "foot_distance": foot_distance,
+}
+
+
+def reward_terms(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+    """(8,) the unweighted terms, in `RewardConfig.TERMS` order."""
+    return jnp.stack([TERMS[name](cfg, robot, command, torque) for name in RewardConfig.TERMS])
+
+
+def weight_vector(cfg: RewardConfig) -> jax.Array:
+    """(8,) the weights, in `RewardConfig.TERMS` order."""
+    return jnp.array([getattr(cfg, name) for name in RewardConfig.TERMS], jnp.float32)
