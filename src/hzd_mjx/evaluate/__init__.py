@@ -1,0 +1,16 @@
+"""Evaluation of a trained policy: the paper's Section IV (speed tracking, disturbance rejection,
+periodic stability) as one command, `python -m hzd_mjx.evaluate`.
+
+    scenarios.py    Scenario, the JSON format, built-in suite, command/push schedules
+    runner.py       simulate(scenario, theta, config) -> Trajectory on native MuJoCo; return maps
+    trajectory.py   Trajectory (numpy arrays of one run) and its CSV
+    metrics.py      survival, per-step velocity tracking, limit cycles, left/right symmetry
+    push_search.py  largest survivable push by bisection
+    floquet.py      Floquet multipliers of a return map
+    plots.py        figures in the style of Figs. 6-10
+    video.py        offscreen MP4 rendering
+    suite.py        tasks, parallel execution, report.json
+    cli.py          the command line
+
+Nothing is imported here: the CLI must settle MUJOCO_GL before mujoco is first imported.
+"""

@@ -1,0 +1,220 @@
+"""`python -m hzd_mjx.evaluate`: the paper's Section IV as one command.
+
+    python -m hzd_mjx.evaluate --checkpoint PATH --out DIR [--scenario FILE_OR_NAME ...]
+        [--skip NAME ...] [--quick] [--model-xml FILE] [--video] [--jobs N]
+
+With no --scenario, runs every built-in scenario (`--list` shows them) and the analyses
+push_search (largest survivable push, 4 directions), limit_cycle (Fig. 10 and the symmetry measure,
+from the fixed_speed run) and floquet (multipliers of the step-to-step return map). --scenario
+takes built-in names, scenario JSON files (format: `hzd_mjx.evaluate.scenarios`) and analysis
+names; --skip leaves names out; --quick skips push_search and floquet, the slow parts.
+Evaluation always runs at the paper's rates (physics 0.0005 s, control 0.001 s) on the full
+collision model. Exit status: 0 done, 1 some task failed (see report.json "errors"), 2 bad input.
+
+This module imports neither MuJoCo nor JAX at import time: the OpenGL backend (MUJOCO_GL) must be
+settled before mujoco is first imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+
+from hzd_mjx.evaluate import scenarios as scenarios_lib
+
+ANALYSES, SLOW_ANALYSES = scenarios_lib.ANALYSES, scenarios_lib.SLOW_ANALYSES
+RESERVED_NAMES = ("report", "limit_cycles", "floquet", "push_search", "eval_config")  # analysis outputs
+
+
+class UsageError(ValueError):
+    """Bad command-line input; the message is one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse prints usage and exits; we want one line
+        raise UsageError(f"{message} (see --help)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m hzd_mjx.evaluate", description=__doc__.split("\n\n")[0],
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", help="a checkpoint or a training run directory (required)")
+    parser.add_argument("--out", help="output directory (created if missing; required)")
+    parser.add_argument("--scenario", nargs="+", action="extend", metavar="FILE_OR_NAME",
+                        help="scenario files, built-in scenario names or analysis names (default: everything)")
+    parser.add_argument("--skip", nargs="+", action="extend", default=[], metavar="NAME",
+                        help="scenario or analysis names to leave out")
+    parser.add_argument("--quick", action="store_true", help="skip the slow analyses: push_search and floquet")
+    parser.add_argument("--model-xml", metavar="FILE", help="evaluate on this Cassie MJCF (Agility's names) instead of the project's full model")
+    parser.add_argument("--video", action="store_true", help="also render one MP4 per scenario (MUJOCO_GL=egl)")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
+    parser.add_argument("--push-max-N", type=float, default=300.0, help="upper end of the push search (default 300)")
+    parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
+    parser.add_argument("--floquet-eps", type=float, default=1e-3, help="finite-difference step of the return-map Jacobian (default 1e-3)")
+    parser.add_argument("--floquet-refine", type=int, default=0, help="fixed-point iterations before differentiating (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--list", action="store_true", help="list the built-in scenarios and analyses, then exit")
+    return parser
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Value checks that need no files."""
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.csv_hz < 100:
+        raise UsageError(f"--csv-hz: must be >= 100, got {args.csv_hz:g}")
+    if args.push_max_N <= 0:
+        raise UsageError(f"--push-max-N: must be > 0, got {args.push_max_N:g}")
+    if args.push_tol_N <= 0:
+        raise UsageError(f"--push-tol-N: must be > 0, got {args.push_tol_N:g}")
+    if args.floquet_eps <= 0:
+        raise UsageError(f"--floquet-eps: must be > 0, got {args.floquet_eps:g}")
+    if args.floquet_refine < 0:
+        raise UsageError(f"--floquet-refine: must be >= 0, got {args.floquet_refine}")
+
+
+def resolve_plan(names: list[str] | None, skip: list[str], quick: bool) -> tuple[list[scenarios_lib.Scenario], set[str]]:
+    """(scenarios, analyses) to run. Raises ScenarioError or UsageError."""
+    builtin = scenarios_lib.builtin_scenarios()
+    if names is None:
+        selected, analyses = list(builtin.values()), set(ANALYSES)
+    else:
+        selected, analyses = [], set()
+        for item in names:
+            if item in ANALYSES:
+                analyses.add(item)
+            else:
+                selected.append(scenarios_lib.load_scenario(item))
+    seen: set[str] = set()
+    for scenario in selected:
+        if scenario.name in seen:
+            raise UsageError(f"--scenario: two scenarios are named '{scenario.name}' (their outputs would collide)")
+        if scenario.name in RESERVED_NAMES:
+            raise UsageError(f"--scenario: the name '{scenario.name}' is reserved for an analysis output; rename the scenario")
+        seen.add(scenario.name)
+    known = seen | set(ANALYSES)
+    for item in skip:
+        if item not in known:
+            raise UsageError(f"--skip: '{item}' is neither a selected scenario nor an analysis ({', '.join(ANALYSES)})")
+    leave_out = set(skip) | (set(SLOW_ANALYSES) if quick else set())
+    selected = [s for s in selected if s.name not in leave_out]
+    analyses -= leave_out
+    if not selected and not analyses:
+        raise UsageError("nothing left to run after --skip/--quick")
+    return selected, analyses
+
+
+def _settle_gl(video: bool) -> tuple[bool, str | None]:
+    """Chooses MUJOCO_GL before mujoco is imported: egl when rendering (unless set), else no GL.
+    Returns (render videos?, the reason when they cannot be rendered)."""
+    if not video:
+        os.environ.setdefault("MUJOCO_GL", "disable")
+        return False, None
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from hzd_mjx.evaluate.video import probe_backend
+
+    reason = probe_backend()
+    if reason is not None:
+        os.environ["MUJOCO_GL"] = "disable"  # a broken backend would make `import mujoco` fail
+        return False, reason
+    return True, None
+
+
+def _check_model_xml(path: str) -> None:
+    import mujoco
+
+    from hzd_mjx.robot import names
+
+    if not pathlib.Path(path).is_file():
+        raise UsageError(f"--model-xml: no such file: {path}")
+    try:
+        model = mujoco.MjModel.from_xml_path(path)
+    except ValueError as error:
+        raise UsageError(f"--model-xml {path}: MuJoCo cannot load it: {' '.join(str(error).split())}") from None
+    try:
+        names.make_layout(model)
+    except KeyError as error:
+        raise UsageError(f"--model-xml {path}: {error.args[0]}") from None
+
+
+def _load_checkpoint(path: str):
+    """(theta, config, metadata) via hzd_mjx.checkpoint; UsageError with one line on failure."""
+    from hzd_mjx import config as config_lib
+
+    try:
+        from hzd_mjx.checkpoint import load_params
+    except ImportError as error:
+        raise UsageError(f"--checkpoint: hzd_mjx.checkpoint is not available ({error})") from None
+    try:
+        theta, config_dict, metadata = load_params(path)
+    except Exception as error:  # noqa: BLE001 -- any failure to read it is bad input, said in one line
+        raise UsageError(f"--checkpoint {path}: cannot load: {' '.join(str(error).split()) or error.__class__.__name__}") from None
+    try:
+        config = config_lib.from_dict(config_dict)
+    except config_lib.ConfigError as error:
+        raise UsageError(f"--checkpoint {path}: its saved config is invalid: {error}") from None
+    return theta, config, metadata
+
+
+def _list_builtins() -> None:
+    for name, scenario in scenarios_lib.builtin_scenarios().items():
+        commands = ", ".join(f"t={c.t:g}: ({c.vx:+.1f}, {c.vy:+.1f})" for c in scenario.commands)
+        pushes = "".join(f"; push {list(p.force_N)} N at {p.t:g} s for {p.duration_s:g} s" for p in scenario.pushes)
+        print(f"{name:28s} {scenario.duration_s:5.1f} s  cmd {commands}{pushes}")
+    print("analyses: " + ", ".join(ANALYSES) + f" (--quick skips {', '.join(SLOW_ANALYSES)})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if args.list:
+            _list_builtins()
+            return 0
+        check_args(args)
+        if not args.checkpoint:
+            raise UsageError("--checkpoint PATH is required (see --help)")
+        if not args.out:
+            raise UsageError("--out DIR is required (see --help)")
+        selected, analyses = resolve_plan(args.scenario, args.skip, args.quick)
+        if not pathlib.Path(args.checkpoint).exists():
+            raise UsageError(f"--checkpoint: no such file or directory: {args.checkpoint}")
+        out = pathlib.Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out: exists and is not a directory: {out}")
+        video, video_problem = _settle_gl(args.video)
+        if video_problem:
+            print(f"{video_problem}; continuing without video", file=sys.stderr)
+        if args.model_xml:
+            _check_model_xml(args.model_xml)
+        theta, config, metadata = _load_checkpoint(args.checkpoint)
+    except (UsageError, scenarios_lib.ScenarioError) as error:
+        print(f"evaluate: error: {error}", file=sys.stderr)
+        return 2
+
+    import numpy as np
+
+    from hzd_mjx import config as config_lib
+    from hzd_mjx.evaluate import suite
+
+    config = suite.eval_config(config)
+    out.mkdir(parents=True, exist_ok=True)
+    config_lib.save_config(config, out / "eval_config.yaml")
+    context = suite.EvalContext(theta=np.asarray(theta), config=config, out_dir=str(out),
+                                model_xml=str(pathlib.Path(args.model_xml).resolve()) if args.model_xml else None,
+                                csv_hz=args.csv_hz, video=video)
+    tasks = suite.plan_tasks(selected, analyses, args.push_max_N, args.push_tol_N, args.floquet_eps, args.floquet_refine)
+    header = {
+        "checkpoint": str(args.checkpoint),
+        "metadata": metadata,
+        "eval": {"physics_dt_s": config.env.physics_dt_s, "control_dt_s": config.env.control_dt_s,
+                 "model": args.model_xml or "hzd_mjx.robot.cassie.make_model('full')", "csv_hz": args.csv_hz},
+        "analyses": sorted(analyses),
+        "skipped": sorted((set(args.skip) | (set(SLOW_ANALYSES) if args.quick else set())) & set(ANALYSES)),
+        "video_problem": video_problem,
+    }
+    report = suite.run_suite(context, tasks, args.jobs, header, progress=not args.no_progress)
+    print(f"evaluate: wrote {out / 'report.json'}", file=sys.stderr)
+    return 1 if report["errors"] else 0

@@ -1,0 +1,60 @@
+"""The largest survivable push, by bisection on the force magnitude.
+
+Assumes survival is monotone in the force (survives(f) implies survives(f') for f' < f). A gait
+need not be exactly monotone; the answer is then one survivable force on the boundary that the
+bisection found, and `history` lists every probe so the report shows what was tried.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+
+@dataclasses.dataclass(frozen=True)
+class PushSearchResult:
+    """status: 'found' (max_force_N survives, max_force_N + <= tol fails), 'low_fails' (even `low`
+    fails: max_force_N is None), 'high_survives' (`high` survives: max_force_N = high is only a
+    lower bound)."""
+
+    max_force_N: float | None
+    status: str
+    bracket_N: tuple[float, float]  # largest known survivable (nan if none), smallest known fatal (inf if none)
+    num_calls: int
+    history: tuple[tuple[float, bool], ...]  # (force, survived) in call order
+
+    def to_json(self) -> dict:
+        bracket = [value if math.isfinite(value) else None for value in self.bracket_N]
+        return {"max_force_N": self.max_force_N, "status": self.status, "bracket_N": bracket, "num_calls": self.num_calls,
+                "history": [[f, s] for f, s in self.history]}
+
+
+def max_survivable_force(survives_fn: Callable[[float], bool], low: float, high: float, tol: float = 1.0) -> PushSearchResult:
+    """Bisects [low, high] until the survivable/fatal bracket is at most `tol` wide.
+
+    Calls survives_fn(low) first (if it fails: status 'low_fails'), then survives_fn(high) (if it
+    survives: 'high_survives'), then about log2((high - low) / tol) more times.
+    """
+    if not 0 <= low < high:
+        raise ValueError(f"push search: need 0 <= low < high, got low={low}, high={high}")
+    if tol <= 0:
+        raise ValueError(f"push search: tol must be > 0, got {tol}")
+    history: list[tuple[float, bool]] = []
+
+    def probe(force: float) -> bool:
+        survived = bool(survives_fn(force))
+        history.append((force, survived))
+        return survived
+
+    if not probe(low):
+        return PushSearchResult(None, "low_fails", (float("nan"), low), 1, tuple(history))
+    if probe(high):
+        return PushSearchResult(high, "high_survives", (high, float("inf")), 2, tuple(history))
+    while high - low > tol:
+        middle = 0.5 * (low + high)
+        if probe(middle):
+            low = middle
+        else:
+            high = middle
+    return PushSearchResult(low, "found", (low, high), len(history), tuple(history))

@@ -1,0 +1,307 @@
+"""Runs an evaluation plan (scenarios, push search, limit cycles, Floquet analysis) and writes
+report.json, one CSV and one figure per scenario, analysis figures and, optionally, videos.
+
+Every task is a pure function of an `EvalContext` and the task, so tasks run in this process or in
+spawned worker processes alike. The simulation comes from `hzd_mjx.evaluate.runner` unless the
+context names other functions (tests pass synthetic ones).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing
+import pathlib
+import traceback
+from collections.abc import Callable
+from concurrent import futures
+
+import numpy as np
+
+from hzd_mjx import config as config_lib
+from hzd_mjx.evaluate import metrics, plots, scenarios
+from hzd_mjx.evaluate.floquet import floquet_multipliers
+from hzd_mjx.evaluate.push_search import max_survivable_force
+from hzd_mjx.evaluate.scenarios import PAPER_CONTROL_DT_S, PAPER_PHYSICS_DT_S, Scenario
+from hzd_mjx.evaluate.trajectory import Trajectory, write_csv
+
+ANALYSES, SLOW_ANALYSES = scenarios.ANALYSES, scenarios.SLOW_ANALYSES
+LIMIT_CYCLE_SCENARIO = "fixed_speed"  # 0.5 m/s, 20 s (Fig. 10)
+LIMIT_CYCLE_SETTLE_S = 10.0  # transient left out of the limit cycles and the symmetry measure
+PUSH_SEARCH_SPEED = 0.5  # m/s
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalContext:
+    """What every task needs; picklable (it travels to worker processes)."""
+
+    theta: np.ndarray  # (P,) policy parameters
+    config: config_lib.Config  # the evaluation config (see `eval_config`)
+    out_dir: str
+    model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
+    csv_hz: float = 200.0
+    video: bool = False
+    # simulate_fn(scenario, theta, config, model=None, record_qpos=False) -> Trajectory
+    simulate_fn: Callable | None = None
+    # make_return_map_fn(theta, config, model=None, speed=0.5) -> (x_star (n,), return_map_fn)
+    make_return_map_fn: Callable | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioTask:
+    scenario: Scenario
+    limit_cycle: bool = False  # also compute limit cycles and symmetry from this run
+
+
+@dataclasses.dataclass(frozen=True)
+class PushSearchTask:
+    direction: str  # a key of scenarios.PUSH_DIRECTIONS
+    low_N: float = 0.0
+    high_N: float = 300.0
+    tol_N: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FloquetTask:
+    eps: float = 1e-3
+    refine_iters: int = 0
+    speed: float = 0.5
+
+
+def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_DT_S) -> config_lib.Config:
+    """The training config at the paper's rates (physics `physics_dt_s`, control 1 kHz) with the full
+    collision model, whatever the training settings were; the episode keeps its length in seconds."""
+    substeps = int(round(PAPER_CONTROL_DT_S / physics_dt_s))
+    episode_s = config.env.episode_steps * config.env.physics_dt_s
+    episode_steps = substeps * max(1, int(round(episode_s / PAPER_CONTROL_DT_S)))
+    env = dataclasses.replace(config.env, physics_dt_s=physics_dt_s, control_dt_s=PAPER_CONTROL_DT_S,
+                              model_variant="full", episode_steps=episode_steps)
+    result = dataclasses.replace(config, env=env)
+    result.check()
+    return result
+
+
+def _simulate_fn(context: EvalContext) -> Callable:
+    if context.simulate_fn is not None:
+        return context.simulate_fn
+    from hzd_mjx.evaluate.runner import simulate
+
+    return simulate
+
+
+def _make_return_map_fn(context: EvalContext) -> Callable:
+    if context.make_return_map_fn is not None:
+        return context.make_return_map_fn
+    from hzd_mjx.evaluate.runner import make_return_map
+
+    return make_return_map
+
+
+def load_model(model_xml: str | None, physics_dt_s: float):
+    """The user's MJCF at the evaluation timestep, or None (the runner builds the full model)."""
+    if model_xml is None:
+        return None
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(model_xml)
+    model.opt.timestep = physics_dt_s
+    return model
+
+
+def _config_for(context: EvalContext, scenario: Scenario) -> config_lib.Config:
+    if scenario.dt is None or scenario.dt == context.config.env.physics_dt_s:
+        return context.config
+    return eval_config(context.config, scenario.dt)
+
+
+def summarize(scenario: Scenario, traj: Trajectory) -> dict:
+    """The report entry of one run: fell, survived_s, per-step velocity tracking error."""
+    return {
+        "duration_s": scenario.duration_s,
+        "fell": bool(np.any(traj.fell)),
+        "survived_s": metrics.survived_s(traj, scenario.duration_s),
+        "tracking_error": metrics.tracking_error(traj, scenario.tracking_window_s, scenario.duration_s),
+        "num_steps": int(len(metrics.per_step_velocity(traj).t_start)),
+    }
+
+
+def _render(context: EvalContext, scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, out: pathlib.Path) -> dict:
+    from hzd_mjx.evaluate.video import RenderUnavailable, render_video
+
+    if traj.qpos is None:
+        return {"video": None, "video_error": "the simulation recorded no qpos"}
+    if model is None:
+        from hzd_mjx.robot.cassie import make_model
+
+        model = make_model("full", timestep=physics_dt_s)
+    try:
+        path = render_video(model, traj.qpos, traj.rate_hz, out / f"{scenario.name}.mp4")
+    except RenderUnavailable as error:
+        return {"video": None, "video_error": str(error)}
+    return {"video": path.name}
+
+
+def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
+    scenario = task.scenario
+    config = _config_for(context, scenario)
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+    traj = _simulate_fn(context)(scenario, context.theta, config, model=model, record_qpos=context.video)
+    out = pathlib.Path(context.out_dir)
+    result = summarize(scenario, traj)
+    result["csv"] = write_csv(traj, out / f"{scenario.name}.csv", context.csv_hz).name
+    result["figure"] = plots.plot_tracking(traj, out / f"{scenario.name}.png", scenario.name).name
+    if context.video:
+        result.update(_render(context, scenario, traj, model, config.env.physics_dt_s, out))
+    if task.limit_cycle:
+        cycles = metrics.limit_cycle(traj, LIMIT_CYCLE_SETTLE_S)
+        figure = plots.plot_limit_cycles(cycles, out / "limit_cycles.png", f"limit cycles, {scenario.name}, t >= {LIMIT_CYCLE_SETTLE_S:g} s")
+        result["limit_cycle"] = {"scenario": scenario.name, "settle_s": LIMIT_CYCLE_SETTLE_S, "figure": figure.name,
+                                 "num_samples": int(len(next(iter(cycles.values()))["left"][0]))}
+        result["symmetry"] = metrics.symmetry(traj, LIMIT_CYCLE_SETTLE_S)
+    return result
+
+
+def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
+    simulate = _simulate_fn(context)
+    config = context.config
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+
+    def survives(force_N: float) -> bool:
+        scenario = scenarios.push_search_scenario(task.direction, force_N, PUSH_SEARCH_SPEED)
+        return not bool(np.any(simulate(scenario, context.theta, config, model=model).fell))
+
+    return max_survivable_force(survives, task.low_N, task.high_N, task.tol_N).to_json()
+
+
+def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
+    config = context.config
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+    x_star, return_map_fn = _make_return_map_fn(context)(context.theta, config, model=model, speed=task.speed)
+    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters)
+    summary = result.to_json()
+    summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
+    summary.update(speed=task.speed, eps=task.eps)
+    return summary
+
+
+def task_key(task) -> str:
+    if isinstance(task, ScenarioTask):
+        return task.scenario.name
+    if isinstance(task, PushSearchTask):
+        return f"push_search/{task.direction}"
+    return "floquet"
+
+
+def run_task(context: EvalContext, task) -> dict:
+    """Runs one task; an exception becomes {'error': one line, 'traceback': text} (the traceback is
+    printed, not reported)."""
+    run = {ScenarioTask: run_scenario, PushSearchTask: run_push_search, FloquetTask: run_floquet}[type(task)]
+    try:
+        return run(context, task)
+    except Exception as error:  # noqa: BLE001 -- one broken task must not lose the others' results
+        return {"error": f"{error.__class__.__name__}: {error}", "traceback": traceback.format_exc()}
+
+
+def _describe(key: str, result: dict) -> str:
+    if "error" in result:
+        return f"{key}: ERROR {result['error']}"
+    if "survived_s" in result:
+        error = result["tracking_error"]
+        tracking = (f", |vx err| {error['vx_mps']:.3f} m/s, |vy err| {error['vy_mps']:.3f} m/s"
+                    if error["vx_mps"] is not None else "")
+        return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
+    if "max_force_N" in result:
+        return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
+    return f"{key}: max |multiplier| {result['floquet_max_abs']:.3f}"
+
+
+def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True) -> dict[str, dict]:
+    """Runs the tasks (in `jobs` spawned processes when jobs > 1) with a progress bar."""
+    from tqdm import tqdm
+
+    results: dict[str, dict] = {}
+    with tqdm(total=len(tasks), desc="evaluate", unit="task", disable=not progress) as bar:
+        def finished(key: str, result: dict) -> None:
+            if "traceback" in result:
+                bar.write(result.pop("traceback").rstrip())
+            results[key] = result
+            bar.update(1)
+            bar.write(_describe(key, result))
+
+        if jobs <= 1:
+            for task in tasks:
+                bar.set_postfix_str(task_key(task))
+                finished(task_key(task), run_task(context, task))
+        else:
+            spawn = multiprocessing.get_context("spawn")
+            with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=spawn) as pool:
+                pending = {pool.submit(run_task, context, task): task_key(task) for task in tasks}
+                for future in futures.as_completed(pending):
+                    finished(pending[future], future.result())
+    return results
+
+
+def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
+               push_tol_N: float = 1.0, floquet_eps: float = 1e-3, floquet_refine: int = 0) -> list:
+    """Slowest first (push searches, then Floquet, then scenarios), so parallel workers end together.
+    The limit-cycle analysis runs on the fixed-speed scenario, added if not selected."""
+    tasks: list = []
+    if "push_search" in analyses:
+        tasks += [PushSearchTask(direction, 0.0, push_high_N, push_tol_N) for direction in scenarios.PUSH_DIRECTIONS]
+    if "floquet" in analyses:
+        tasks.append(FloquetTask(floquet_eps, floquet_refine, PUSH_SEARCH_SPEED))
+    chosen = list(selected_scenarios)
+    if "limit_cycle" in analyses and LIMIT_CYCLE_SCENARIO not in [s.name for s in chosen]:
+        chosen.append(scenarios.builtin_scenarios()[LIMIT_CYCLE_SCENARIO])
+    tasks += [ScenarioTask(s, limit_cycle="limit_cycle" in analyses and s.name == LIMIT_CYCLE_SCENARIO) for s in chosen]
+    return tasks
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
+    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry."""
+    report = dict(header)
+    report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks if isinstance(task, ScenarioTask)}
+    searches = {task.direction: results[task_key(task)] for task in tasks if isinstance(task, PushSearchTask)}
+    report["max_push_N"] = {d: r.get("max_force_N") for d, r in searches.items()} if searches else None
+    report["push_search"] = searches or None
+    floquet = results.get("floquet")
+    report["floquet"] = floquet
+    report["floquet_max_abs"] = floquet.get("floquet_max_abs") if floquet else None
+    report["floquet_multipliers"] = floquet.get("multipliers") if floquet else None
+    cycle = next((r for r in report["scenarios"].values() if "limit_cycle" in r), None)
+    report["limit_cycle"] = cycle["limit_cycle"] if cycle else None
+    report["symmetry"] = cycle["symmetry"] if cycle else None
+    report["errors"] = {key: result["error"] for key, result in results.items() if "error" in result}
+    return _json_safe(report)
+
+
+def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True) -> dict:
+    """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report."""
+    out = pathlib.Path(context.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = run_tasks(context, tasks, jobs, progress)
+    report = build_report(results, tasks, header or {})
+    searches = {d: r for d, r in (report["push_search"] or {}).items() if "error" not in r}
+    if searches:
+        report["push_search_figure"] = plots.plot_push_search(searches, out / "push_search.png").name
+    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    return report
