@@ -1,0 +1,239 @@
+"""One tick of the HZD-inspired controller for ONE environment (pure JAX; jit- and vmap-able).
+
+Per tick (the policy rate, e.g. 1 kHz):
+  1. swap legs when the step is over: tau reaches 1 (Eq. 3, time-based as in the paper) or, with
+     `touchdown_swap`, the swing foot touches down once tau > 0.5; record the step-start posture
+     (alpha[0], Eq. 12) and the step's mean velocities;
+  2. evaluate the policy on the 12-number reduced state and decode its 45 outputs (Eqs. 9, 10);
+  3. at mid-step (tau = 0.5) take v[k], the mean heading-frame velocity over the step's first half,
+     and compute the foot-placement offsets (Eqs. 4, 5), ramped in over the second half;
+  4. Bezier targets (Eq. 2) in role coordinates -> joints of the current stance (Eq. 11), swing
+     ankle level (Eq. 8), stance ankle passive, torso torques on the stance hip (Eqs. 6, 7);
+  5. return the PD targets the physics backend tracks until the next tick (`hzd.pd.pd_torque`).
+
+Impact invariance (Section III-C; our reading): a step must end in the posture that, once the legs
+swap roles, is the posture the step began with, so that the constraints stay consistent from step to
+step. In role coordinates a swap maps [stance, swing] to [F swing, F stance] (F flips hip roll and
+yaw, `symmetry.swap_roles`), so alpha_st[5] = F alpha_sw[0] and alpha_sw[5] = F alpha_st[0]: for hip
+pitch and knee the swing leg ends where the stance leg began and vice versa; hip roll and yaw end at
+the mirrored values. The feet have no Bezier curves (Eq. 8 and a passive stance ankle).
+
+Averaged velocities (policy inputs): per-step means. `avg_velocity` and `avg_error` are the means of
+the heading-frame (vx, vy) and of (v - command) over the last completed step, updated at each swap
+(at the start, the initial velocity and its error).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from hzd_mjx import policy as policy_lib
+from hzd_mjx.config import ControllerConfig, PolicyConfig
+from hzd_mjx.hzd import frames, regulators, symmetry
+from hzd_mjx.hzd.bezier import bezier, bezier_derivative
+from hzd_mjx.hzd.params import NUM_OUTPUTS, ControllerParams, decode
+from hzd_mjx.types import PDTargets, RobotState
+
+_MOTORS = jnp.array(symmetry.MOTOR_IN_JOINTS)
+_NUM_LEG_JOINTS = len(symmetry.LEG_JOINTS)
+# The pitch-plane chain above the foot, within one leg's 7 joints: hip pitch, knee, shin, tarsus.
+_CHAIN = jnp.array([symmetry.LEG_JOINTS.index(j) for j in ("hip-pitch", "knee", "shin", "tarsus")])
+
+
+@struct.dataclass
+class ControllerState:
+    """What the controller remembers between ticks, for one robot."""
+
+    stance: jax.Array  # () int32, stance side: symmetry.LEFT (0) or symmetry.RIGHT (1)
+    step_start_time_s: jax.Array  # () s, t^- of Eq. (3)
+    step_start_q: jax.Array  # (10,) rad, motor joints at the start of the step: alpha[0], Eq. (12)
+    step_count: jax.Array  # () int32, leg swaps so far
+    velocity_sum: jax.Array  # (2,) m/s, sum of heading-frame (vx, vy) over this step's ticks
+    error_sum: jax.Array  # (2,) m/s, sum of (v - command) over this step's ticks
+    num_samples: jax.Array  # () ticks summed in this step
+    avg_velocity: jax.Array  # (2,) m/s, mean (vx, vy) over the last completed step (policy input)
+    avg_error: jax.Array  # (2,) m/s, mean (v - command) over the last completed step (policy input)
+    mid_velocity: jax.Array  # (2,) m/s, v[k]: mean (vx, vy) over the first half of the latest step
+    mid_velocity_prev: jax.Array  # (2,) m/s, v[k-1]
+    mid_captured: jax.Array  # () bool, v[k] already taken in this step
+    foot_offset: jax.Array  # (2,) rad, [swing hip pitch, swing hip roll] offsets, Eqs. (4, 5)
+    params: ControllerParams  # latest decoded policy outputs
+
+
+def _motor(robot: RobotState) -> tuple[jax.Array, jax.Array]:
+    return robot.joint_q[_MOTORS], robot.joint_dq[_MOTORS]
+
+
+def _orientation(robot: RobotState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Pelvis (roll, pitch, yaw), their rates, and the heading-frame (vx, vy)."""
+    rpy = frames.quat_to_rpy(robot.pelvis_quat)
+    rates = frames.rpy_rates(rpy, robot.pelvis_angvel)
+    return rpy, rates, frames.heading_velocity(robot.pelvis_linvel, rpy[2])
+
+
+def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> ControllerState:
+    """The controller at the start of an episode: right stance, a step beginning at robot.time_s.
+
+    command (2,): desired (vx, vy) in the heading frame, m/s.
+    """
+    q, _ = _motor(robot)
+    _, _, v = _orientation(robot)
+    command = jnp.asarray(command, v.dtype)
+    zeros2 = jnp.zeros((2,), v.dtype)
+    return ControllerState(
+        stance=jnp.asarray(symmetry.RIGHT, jnp.int32),
+        step_start_time_s=jnp.asarray(robot.time_s, v.dtype),
+        step_start_q=q,
+        step_count=jnp.asarray(0, jnp.int32),
+        velocity_sum=zeros2,
+        error_sum=zeros2,
+        num_samples=jnp.asarray(0.0, v.dtype),
+        avg_velocity=v,
+        avg_error=v - command,
+        mid_velocity=v,
+        mid_velocity_prev=v,
+        mid_captured=jnp.asarray(False),
+        foot_offset=zeros2,
+        params=decode(jnp.full((NUM_OUTPUTS,), 0.5, v.dtype), cfg),
+    )
+
+
+def observation(cfg: PolicyConfig, state: ControllerState, robot: RobotState, command: jax.Array) -> jax.Array:
+    """The policy's 12 inputs (policy.INPUT_NAMES order), normalised to [-0.5, 0.5] by cfg's ranges."""
+    rpy, rates, _ = _orientation(robot)
+    raw = jnp.concatenate([jnp.asarray(command, rpy.dtype), state.avg_velocity, state.avg_error, rpy, rates])
+    return policy_lib.normalise(cfg, raw)
+
+
+def phase(cfg: ControllerConfig, state: ControllerState, time_s: jax.Array) -> jax.Array:
+    """Eq. (3): tau = (t - t^-) / t_step, clipped to [0, 1]."""
+    return jnp.clip((time_s - state.step_start_time_s) / cfg.step_time_s, 0.0, 1.0)
+
+
+def bezier_coefficients(state: ControllerState) -> jax.Array:
+    """The step's Bezier coefficients (8, 6) in role coordinates: alpha[0] = step-start posture (Eq. 12),
+    alpha[1..4] from the policy, alpha[5] by impact invariance (module docstring)."""
+    start = symmetry.joints_to_role(state.step_start_q, state.stance)
+    end = symmetry.swap_roles(start)
+    return jnp.concatenate([start[:, None], state.params.alpha_free.astype(start.dtype), end[:, None]], axis=1)
+
+
+def _swap(state: ControllerState, robot: RobotState) -> ControllerState:
+    """The state right after the legs swap roles at robot.time_s."""
+    q, _ = _motor(robot)
+    n = jnp.maximum(state.num_samples, 1.0)
+    has_samples = state.num_samples > 0
+    return state.replace(
+        stance=1 - state.stance,
+        step_start_time_s=jnp.asarray(robot.time_s, state.step_start_time_s.dtype),
+        step_start_q=q,
+        step_count=state.step_count + 1,
+        velocity_sum=jnp.zeros_like(state.velocity_sum),
+        error_sum=jnp.zeros_like(state.error_sum),
+        num_samples=jnp.zeros_like(state.num_samples),
+        avg_velocity=jnp.where(has_samples, state.velocity_sum / n, state.avg_velocity),
+        avg_error=jnp.where(has_samples, state.error_sum / n, state.avg_error),
+        mid_captured=jnp.asarray(False),
+    )
+
+
+def tick(
+    cfg: ControllerConfig,
+    policy: policy_lib.Policy,
+    theta: jax.Array,
+    state: ControllerState,
+    robot: RobotState,
+    command: jax.Array,
+    dt: float,
+) -> tuple[ControllerState, PDTargets]:
+    """Advances the controller to robot.time_s and returns the PD targets until the next tick.
+
+    cfg and policy are static (close over them when jitting); theta (num_params,) the policy's flat
+    parameters; command (2,) desired (vx, vy) in the heading frame, m/s; dt the tick period, s.
+    """
+    q, dq = _motor(robot)
+    rpy, rates, velocity = _orientation(robot)
+    command = jnp.asarray(command, velocity.dtype)
+    t_step = cfg.step_time_s
+
+    # 1. Swap legs when the step is over.
+    elapsed = robot.time_s - state.step_start_time_s
+    swing = 1 - state.stance
+    touchdown = (elapsed > 0.5 * t_step) & (robot.foot_pos[swing, 2] < cfg.touchdown_height_m)
+    swap = (elapsed >= t_step - 0.5 * dt) | (cfg.touchdown_swap & touchdown)
+    swapped = _swap(state, robot)
+    state = jax.tree.map(lambda a, b: jnp.where(swap, a, b), swapped, state)
+    stance, swing = state.stance, 1 - state.stance
+    tau = phase(cfg, state, robot.time_s)
+
+    state = state.replace(
+        velocity_sum=state.velocity_sum + velocity,
+        error_sum=state.error_sum + (velocity - command),
+        num_samples=state.num_samples + 1.0,
+    )
+
+    # 2. The policy, every tick.
+    outputs = policy.apply(theta, observation(policy.cfg, state, robot, command))
+    params = decode(outputs, cfg)
+    state = state.replace(params=params)
+
+    # 3. Mid-step velocity v[k] and the foot-placement offsets, Eqs. (4, 5).
+    capture = (tau >= 0.5) & ~state.mid_captured
+    v_mid = state.velocity_sum / state.num_samples
+    v_prev = jnp.where(state.step_count == 0, v_mid, state.mid_velocity)  # no step k-1 before the first
+    offset = regulators.foot_placement(params.kfp, v_mid, v_prev, command)
+    state = state.replace(
+        mid_velocity=jnp.where(capture, v_mid, state.mid_velocity),
+        mid_velocity_prev=jnp.where(capture, v_prev, state.mid_velocity_prev),
+        foot_offset=jnp.where(capture, offset, state.foot_offset),
+        mid_captured=state.mid_captured | capture,
+    )
+
+    # 4. Targets. Bezier virtual constraints, Eq. (2), in role coordinates.
+    alpha = bezier_coefficients(state)
+    role_q = bezier(alpha, tau)
+    role_dq = bezier_derivative(alpha, tau) / t_step
+    # Eq. (8): swing ankle level; the stance ankle is passive (its target is ignored: kp = kd = 0).
+    swing_leg = swing * _NUM_LEG_JOINTS
+    foot_q, foot_dq = regulators.swing_ankle_target(
+        rpy[1], rates[1], robot.joint_q[swing_leg + _CHAIN], robot.joint_dq[swing_leg + _CHAIN], cfg.ankle_offset_rad
+    )
+    stance_foot = symmetry.leg_motor_index(stance, symmetry.FOOT)
+    swing_foot = symmetry.leg_motor_index(swing, symmetry.FOOT)
+    feet_q = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_q, q[stance_foot]]), jnp.stack([q[stance_foot], foot_q]))
+    feet_dq = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_dq, 0.0]), jnp.stack([0.0, foot_dq]))
+    q_des = symmetry.role_to_joints(role_q, stance, feet_q)
+    dq_des = symmetry.role_to_joints(role_dq, stance, feet_dq)
+
+    # Eqs. (4, 5): foot-placement offsets on the swing hip pitch and roll, ramped in after mid-step.
+    weight, dweight_dtau = regulators.placement_ramp(tau, cfg.foot_placement_ramp)
+    placement_joints = jnp.stack(
+        [symmetry.leg_motor_index(swing, symmetry.HIP_PITCH), symmetry.leg_motor_index(swing, symmetry.HIP_ROLL)]
+    )
+    q_des = q_des.at[placement_joints].add(weight * state.foot_offset)
+    dq_des = dq_des.at[placement_joints].add(dweight_dtau / t_step * state.foot_offset)
+
+    # Eqs. (6, 7): torso regulation, feed-forward on the stance hip roll and pitch.
+    torso = regulators.torso_torques(params.kt, rpy, rates)
+    torso_joints = jnp.stack(
+        [symmetry.leg_motor_index(stance, symmetry.HIP_ROLL), symmetry.leg_motor_index(stance, symmetry.HIP_PITCH)]
+    )
+    tau_ff = jnp.zeros_like(q).at[torso_joints].set(torso)
+
+    kp = jnp.tile(jnp.asarray(cfg.kp, q.dtype), 2).at[stance_foot].set(0.0)
+    kd = jnp.tile(params.kd.astype(q.dtype), 2).at[stance_foot].set(0.0)
+    targets = PDTargets(q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff)
+    return state, targets
+
+
+def make_tick_fn(cfg: ControllerConfig, policy: policy_lib.Policy, dt: float) -> Any:
+    """tick with cfg, policy and dt bound: (theta, state, robot, command) -> (state, PDTargets)."""
+
+    def tick_fn(theta: jax.Array, state: ControllerState, robot: RobotState, command: jax.Array):
+        return tick(cfg, policy, theta, state, robot, command, dt)
+
+    return tick_fn
