@@ -165,6 +165,7 @@ class ControllerConfig:
 
     def check(self, prefix: str = "controller") -> None:
         _check(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
+        _check(isinstance(self.touchdown_swap, bool), f"{prefix}.touchdown_swap", f"expected true/false, got {self.touchdown_swap!r}")
         _check(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")

@@ -18,6 +18,10 @@ yaw, `symmetry.swap_roles`), so alpha_st[5] = F alpha_sw[0] and alpha_sw[5] = F 
 pitch and knee the swing leg ends where the stance leg began and vice versa; hip roll and yaw end at
 the mirrored values. The feet have no Bezier curves (Eq. 8 and a passive stance ankle).
 
+Mid-step velocities: v[k] is taken once per step, when tau first reaches 0.5; v[k-1] is rolled at that
+moment (not at the swap), which is equivalent. In the first step there is no v[k-1] and v[k] stands
+in for it, so the derivative terms of Eqs. (4, 5) start at zero.
+
 Averaged velocities (policy inputs): per-step means. `avg_velocity` and `avg_error` are the means of
 the heading-frame (vx, vy) and of (v - command) over the last completed step, updated at each swap
 (at the start, the initial velocity and its error).
