@@ -111,7 +111,7 @@ def plot_push_search(results: dict[str, dict], path: str | pathlib.Path) -> path
         best = result["max_force_N"]
         if best is not None:
             ax.bar(i, best, color="tab:blue", alpha=0.6)
-            ax.text(i, best, f"{best:.0f} N" + (" +" if result["status"] == "high_survives" else ""),
+            ax.text(i, best, f"{best:.1f} N" + (" +" if result["status"] == "high_survives" else ""),
                     ha="center", va="bottom", fontsize=8)
         for force, survived in result["history"]:
             ax.plot(i + 0.3, force, "o" if survived else "x", color="tab:green" if survived else "tab:red", ms=4)

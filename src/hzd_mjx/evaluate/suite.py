@@ -13,6 +13,7 @@ import json
 import math
 import multiprocessing
 import pathlib
+import sys
 import traceback
 from collections.abc import Callable
 from concurrent import futures
@@ -217,17 +218,18 @@ def _describe(key: str, result: dict) -> str:
 
 
 def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True) -> dict[str, dict]:
-    """Runs the tasks (in `jobs` spawned processes when jobs > 1) with a progress bar."""
+    """Runs the tasks (in `jobs` spawned processes when jobs > 1) with a progress bar; a line per
+    finished task goes to stderr either way."""
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
-    with tqdm(total=len(tasks), desc="evaluate", unit="task", disable=not progress) as bar:
+    with tqdm(total=len(tasks), desc="evaluate", unit="task", disable=not progress, file=sys.stderr) as bar:
         def finished(key: str, result: dict) -> None:
             if "traceback" in result:
-                bar.write(result.pop("traceback").rstrip())
+                bar.write(result.pop("traceback").rstrip(), file=sys.stderr)
             results[key] = result
             bar.update(1)
-            bar.write(_describe(key, result))
+            bar.write(_describe(key, result), file=sys.stderr)
 
         if jobs <= 1:
             for task in tasks:

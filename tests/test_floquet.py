@@ -1,0 +1,129 @@
+"""Floquet multipliers of return maps with known answers: linear maps and two hybrid systems."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from hzd_mjx.evaluate.floquet import floquet_multipliers, jacobian, refine_fixed_point
+
+
+def _linear_map(eigen_block: np.ndarray, x_star: np.ndarray, seed: int = 0):
+    """x -> x* + A (x - x*), A similar to `eigen_block` through a random well-conditioned basis."""
+    rng = np.random.default_rng(seed)
+    basis = np.eye(len(x_star)) + 0.3 * rng.standard_normal((len(x_star), len(x_star)))
+    matrix = basis @ eigen_block @ np.linalg.inv(basis)
+    return matrix, (lambda x: x_star + matrix @ (x - x_star))
+
+
+def _sorted(values):
+    values = np.asarray(values, complex)
+    return values[np.lexsort((values.imag, values.real))]
+
+
+def test_linear_map_with_a_complex_pair():
+    r, angle = 0.8, 0.6
+    block = scipy.linalg.block_diag([[r * np.cos(angle), -r * np.sin(angle)], [r * np.sin(angle), r * np.cos(angle)]], 0.3, -0.5)
+    x_star = np.array([1.0, -2.0, 0.5, 3.0])
+    _, return_map = _linear_map(block, x_star)
+    result = floquet_multipliers(return_map, x_star, eps=1e-3)
+    expected = [r * np.exp(1j * angle), r * np.exp(-1j * angle), 0.3, -0.5]
+    np.testing.assert_allclose(_sorted(result.multipliers), _sorted(expected), atol=1e-9)
+    assert result.max_abs == pytest.approx(0.8) and result.stable
+    assert result.residual < 1e-12
+    assert np.all(np.diff(np.abs(result.multipliers)) <= 1e-12)  # sorted by decreasing magnitude
+    summary = result.to_json()
+    assert summary["floquet_max_abs"] == pytest.approx(0.8) and len(summary["multipliers"]) == 4
+
+
+def test_unstable_map_is_reported_unstable():
+    _, return_map = _linear_map(np.diag([1.2, 0.5]), np.zeros(2), seed=1)
+    result = floquet_multipliers(return_map, np.zeros(2))
+    assert result.max_abs == pytest.approx(1.2) and not result.stable
+
+
+def test_refinement_by_iteration_finds_the_fixed_point():
+    x_star = np.array([0.3, -0.7, 1.1])
+    _, return_map = _linear_map(np.diag([0.6, -0.4, 0.2]), x_star, seed=2)
+    start = x_star + np.array([0.2, -0.1, 0.3])
+    unrefined = floquet_multipliers(return_map, start)
+    assert unrefined.residual > 0.01  # not a fixed point: the residual says so
+    result = floquet_multipliers(return_map, start, refine_iters=200)
+    np.testing.assert_allclose(result.x_star, x_star, atol=1e-9)
+    assert result.residual < 1e-9
+    np.testing.assert_allclose(_sorted(result.multipliers), _sorted([0.6, -0.4, 0.2]), atol=1e-9)
+
+
+def test_per_coordinate_eps_on_a_nonlinear_map():
+    # P(x) = (x0^2, 10 sin(x1 / 10) + x0): DP = [[2 x0, 0], [1, cos(x1 / 10)]].
+    def return_map(x):
+        return np.array([x[0] ** 2, 10.0 * np.sin(x[1] / 10.0) + x[0]])
+
+    x = np.array([0.5, 1.0])
+    expected = np.array([[1.0, 0.0], [1.0, np.cos(0.1)]])
+    np.testing.assert_allclose(jacobian(return_map, x, eps=np.array([1e-4, 1e-2])), expected, atol=1e-7)
+    with pytest.raises(ValueError, match="eps"):
+        jacobian(return_map, x, eps=0.0)
+
+
+def test_map_errors_are_clear():
+    with pytest.raises(ValueError, match="shape"):
+        floquet_multipliers(lambda x: x[:1], np.zeros(2))
+    with pytest.raises(ValueError, match="non-finite"):
+        floquet_multipliers(lambda x: x * np.nan, np.ones(2))
+
+
+def _rk4(f, x, h, steps):
+    for _ in range(steps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def test_time_triggered_hybrid_oscillator():
+    """A damped oscillator that runs for a fixed step time T and is then reset, x+ = R x- + r (the
+    structure of the paper's gait: a time-based phase, a leg swap at tau = 1). Sampled at the start
+    of each step, P(x) = R expm(A T) x + r, whose multipliers are eig(R expm(A T))."""
+    omega, zeta, step_time = 2 * np.pi * 1.3, 0.2, 0.35
+    A = np.array([[0.0, 1.0], [-omega**2, -2 * zeta * omega]])
+    R = np.array([[-0.9, 0.1], [0.0, -0.7]])  # a swap-like reset with loss
+    r = np.array([0.05, 0.4])
+
+    def return_map(x):
+        return R @ _rk4(lambda y: A @ y, x, step_time / 700, 700) + r
+
+    flow = scipy.linalg.expm(A * step_time)
+    x_star = np.linalg.solve(np.eye(2) - R @ flow, r)
+    result = floquet_multipliers(return_map, x_star + 0.01, eps=1e-4, refine_iters=100)
+    np.testing.assert_allclose(result.x_star, x_star, atol=1e-8)
+    np.testing.assert_allclose(_sorted(result.multipliers), _sorted(np.linalg.eigvals(R @ flow)), atol=1e-6)
+
+
+def test_state_triggered_bouncing_ball_with_a_kick():
+    """A ball under gravity bounces off the floor with restitution e and a kick c: just after impact,
+    the upward speed s maps to s' = e s + c, so the fixed point is c / (1 - e) and the multiplier e.
+    The flight is integrated numerically and the impact located by crossing detection."""
+    g, restitution, kick, h = 9.81, 0.6, 1.2, 1e-4
+
+    def return_map(state):
+        position, velocity = 0.0, float(state[0])
+        while True:
+            new_position = position + h * velocity - 0.5 * g * h * h
+            new_velocity = velocity - g * h
+            if new_position < 0.0 and new_velocity < 0.0:
+                # Exact crossing inside this step of the quadratic flight, by Newton from the chord.
+                tc = h * position / (position - new_position)
+                for _ in range(5):
+                    tc -= (position + velocity * tc - 0.5 * g * tc * tc) / (velocity - g * tc)
+                impact_velocity = velocity - g * tc
+                return np.array([restitution * abs(impact_velocity) + kick])
+            position, velocity = new_position, new_velocity
+
+    result = floquet_multipliers(return_map, np.array([2.0]), eps=1e-3, refine_iters=100)
+    assert result.x_star[0] == pytest.approx(kick / (1 - restitution), abs=1e-6)
+    assert result.multipliers[0].real == pytest.approx(restitution, abs=1e-6)
+    assert result.stable
+    _, residual = refine_fixed_point(return_map, np.array([2.0]), num_iters=0)
+    assert residual == pytest.approx(abs(restitution * 2.0 + kick - 2.0), abs=1e-6)
