@@ -207,7 +207,9 @@ def standing_qpos(spec_or_model: mujoco.MjSpec | mujoco.MjModel) -> np.ndarray:
     qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
     for joint_name, value in STANDING_JOINTS.items():
         address = model.jnt_qposadr[names.joint_id(model, joint_name)]
-        values = np.atleast_1d(value)
+        values = np.atleast_1d(np.asarray(value, dtype=float))
+        if values.size == 4:
+            values = values / np.linalg.norm(values)  # ball joints: unit quaternions, as MuJoCo keeps them
         qpos[address:address + values.size] = values
     return qpos
 

@@ -1,0 +1,114 @@
+"""The walking task: reward terms, termination rules, episode schedules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hzd_mjx import config as config_lib
+from hzd_mjx.task import episode as episode_lib
+from hzd_mjx.task import reward, termination
+from hzd_mjx.types import RobotState
+
+
+def _robot(**changes) -> RobotState:
+    base = dict(
+        time_s=jnp.asarray(0.0),
+        pelvis_pos=jnp.array([0.0, 0.0, 0.95]),
+        pelvis_quat=jnp.array([1.0, 0.0, 0.0, 0.0]),
+        pelvis_linvel=jnp.zeros(3),
+        pelvis_angvel=jnp.zeros(3),
+        joint_q=jnp.zeros(14),
+        joint_dq=jnp.zeros(14),
+        foot_pos=jnp.array([[0.0, 0.135, 0.0], [0.0, -0.135, 0.0]]),
+        com_pos=jnp.array([0.0, 0.0, 0.9]),
+    )
+    base.update(changes)
+    return RobotState(**base)
+
+
+def _quat_about(axis: int, angle: float) -> jnp.ndarray:
+    quat = np.zeros(4)
+    quat[0] = np.cos(angle / 2)
+    quat[1 + axis] = np.sin(angle / 2)
+    return jnp.asarray(quat)
+
+
+def test_reward_config_keys_match_terms_one_to_one():
+    weight_fields = {f.name for f in dataclasses.fields(config_lib.RewardConfig) if f.name in config_lib.RewardConfig.TERMS}
+    assert set(reward.TERMS) == set(config_lib.RewardConfig.TERMS) == weight_fields
+    assert list(reward.TERMS) == list(config_lib.RewardConfig.TERMS)
+    assert len(reward.TERMS) == 8
+
+
+def test_reward_terms_perfect_and_bounded():
+    cfg = config_lib.RewardConfig()
+    robot = _robot(foot_pos=jnp.array([[0.0, cfg.foot_distance_target_m / 2, 0.0], [0.0, -cfg.foot_distance_target_m / 2, 0.0]]),
+                   pelvis_pos=jnp.array([0.0, 0.0, cfg.height_target_m]))
+    terms = reward.reward_terms(cfg, robot, jnp.zeros(2), jnp.zeros(10))
+    np.testing.assert_allclose(terms, np.ones(8), atol=1e-6)
+    moving = _robot(pelvis_linvel=jnp.array([0.5, -0.2, 0.0]), pelvis_angvel=jnp.array([1.0, 0.0, 0.0]),
+                    pelvis_quat=_quat_about(1, 0.2), pelvis_pos=jnp.array([0.3, 0.0, 0.8]))
+    terms = np.asarray(reward.reward_terms(cfg, moving, jnp.array([0.0, 0.0]), jnp.full(10, 20.0)))
+    assert np.all((terms >= 0) & (terms <= 1))
+    assert np.all(terms[[0, 1, 2, 3, 5, 6]] < 1)  # the terms this state violates
+    # vx tracking: exp(-scale * 0.5^2) exactly.
+    assert terms[0] == pytest.approx(np.exp(-cfg.vx_scale * 0.25), rel=1e-5)
+
+
+def test_negative_reward_weight_is_rejected():
+    with pytest.raises(config_lib.ConfigError, match="reward.vx"):
+        config_lib.load_config(None, ["reward.vx=-1"])
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_termination_on_tilt(axis):
+    cfg = config_lib.EnvConfig()
+    assert not bool(termination.tilted(cfg, _robot(pelvis_quat=_quat_about(axis, 0.45))))
+    assert bool(termination.tilted(cfg, _robot(pelvis_quat=_quat_about(axis, 0.55))))
+    assert bool(termination.tilted(cfg, _robot(pelvis_quat=_quat_about(axis, -0.55))))
+
+
+def test_termination_on_height():
+    cfg = config_lib.EnvConfig()
+    for z, expected in ((0.95, False), (0.76, False), (0.74, True), (1.12, True)):
+        robot = _robot(pelvis_pos=jnp.array([0.0, 0.0, z]))
+        assert bool(termination.height_out_of_range(cfg, robot)) is expected, z
+        assert bool(termination.terminated(cfg, robot)) is expected, z
+
+
+def test_termination_on_feet_distance():
+    cfg = config_lib.EnvConfig()
+    close = _robot(foot_pos=jnp.array([[0.0, 0.02, 0.0], [0.0, -0.02, 0.0]]))
+    apart = _robot(foot_pos=jnp.array([[0.0, 0.03, 0.0], [0.0, -0.03, 0.0]]))
+    assert bool(termination.feet_too_close(cfg, close))
+    assert not bool(termination.feet_too_close(cfg, apart))
+    assert set(termination.RULES) == {"tilted", "height", "feet_too_close"}
+
+
+def test_command_and_push_schedules():
+    episode = episode_lib.from_schedules(np.array([[0.0, 0.5, 0.0], [2.0, -0.5, 0.3]]),
+                                         np.array([[1.0, 0.1, 25.0, 0.0, 0.0], [1.05, 0.1, 0.0, 5.0, 0.0]]))
+    np.testing.assert_allclose(episode_lib.command_at(episode, 1.99), [0.5, 0.0])
+    np.testing.assert_allclose(episode_lib.command_at(episode, 2.0), [-0.5, 0.3])
+    np.testing.assert_allclose(episode_lib.push_force_at(episode, 0.99), [0, 0, 0])
+    np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.02), [25, 0, 0])
+    np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.07), [25, 5, 0])
+    np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.12), [0, 5, 0])
+
+
+def test_sampled_episodes_respect_ranges_and_keys():
+    cfg = config_lib.EnvConfig(command_resample_s=2.0, episode_steps=10000, push_probability=1.0)
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+    episodes = jax.vmap(lambda k: episode_lib.sample_episode(k, cfg))(keys)
+    assert episodes.command.shape == (64, 3, 2)
+    assert np.all((episodes.command[..., 0] >= -0.5) & (episodes.command[..., 0] <= 1.0))
+    assert np.all(np.abs(episodes.command[..., 1]) <= 0.3)
+    force = np.linalg.norm(episodes.push_force_N[:, 0], axis=-1)
+    assert np.all(force <= 50.0 + 1e-4) and np.any(force > 1.0)
+    again = episode_lib.sample_episode(keys[5], cfg)
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
