@@ -425,3 +425,24 @@ def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypat
     assert set(report["scenarios"]) == {"speed_vx_+0.5", "fixed_speed"} and report["symmetry"]["mean"] < 1e-3
     assert (out / "eval_config.yaml").is_file() and (out / "limit_cycles.png").is_file()
     assert pathlib.Path(out / "speed_vx_+0.5.csv").is_file()
+
+
+def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
+    from hzd_mjx.checkpoint import CheckpointManager
+
+    trained = config_lib.from_dict({"env": {"physics_dt_s": 0.001, "control_dt_s": 0.002, "episode_steps": 5000}})
+    CheckpointManager(tmp_path / "run").save(3, None, np.arange(5.0), config_lib.to_dict(trained), {"best_return": 1.5})
+    seen = {}
+
+    def recording_simulate(scenario, theta, config, model=None, record_qpos=False):
+        seen.update(theta=np.asarray(theta), env=config.env)
+        return fake_simulate(scenario, theta, config, model, record_qpos)
+
+    monkeypatch.setattr(suite, "_simulate_fn", lambda context: recording_simulate)
+    code = cli.main(["--checkpoint", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "--scenario", "speed_vx_+0.0", "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    np.testing.assert_array_equal(seen["theta"], np.arange(5.0))
+    assert (seen["env"].physics_dt_s, seen["env"].control_dt_s, seen["env"].model_variant) == (0.0005, 0.001, "full")
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["metadata"]["best_return"] == 1.5 and report["metadata"]["generation"] == 3
+    assert report["scenarios"]["speed_vx_+0.0"]["tracking_error"]["vx_mps"] == pytest.approx(BIAS_VX, abs=1e-3)

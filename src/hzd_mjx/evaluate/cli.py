@@ -151,7 +151,8 @@ def _load_checkpoint(path: str):
     try:
         theta, config_dict, metadata = load_params(path)
     except Exception as error:  # noqa: BLE001 -- any failure to read it is bad input, said in one line
-        raise UsageError(f"--checkpoint {path}: cannot load: {' '.join(str(error).split()) or error.__class__.__name__}") from None
+        reason = " ".join(str(error).split()).removeprefix("checkpoint: ") or error.__class__.__name__
+        raise UsageError(f"--checkpoint {path}: cannot load: {reason}") from None
     try:
         config = config_lib.from_dict(config_dict)
     except config_lib.ConfigError as error:

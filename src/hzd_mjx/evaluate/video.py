@@ -73,12 +73,12 @@ def _tracking_camera(model, body: str):
 
 
 def render_video(model, qpos: np.ndarray, rate_hz: float, path: str | pathlib.Path, fps: float = 30.0,
-                 width: int = 640, height: int = 480, track_body: str | None = None) -> pathlib.Path:
+                 width: int = 640, height: int = 480, track_body: str | None = None, effects: bool = False) -> pathlib.Path:
     """Writes an MP4 of the poses `qpos` (T, nq) of `model` (a mujoco.MjModel), sampled at
     `rate_hz`, played in real time.
 
     The camera follows `track_body` (default: Cassie's pelvis; body 1 if the model has no such
-    body). Raises
+    body). `effects` turns shadows and reflections on (slow without a GPU). Raises
     RenderUnavailable when no OpenGL backend works, ValueError for bad arguments.
     """
     import imageio.v2 as imageio
@@ -92,6 +92,8 @@ def render_video(model, qpos: np.ndarray, rate_hz: float, path: str | pathlib.Pa
     if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
         raise ValueError(f"video: {width}x{height} exceeds the model's offscreen buffer "
                          f"{model.vis.global_.offwidth}x{model.vis.global_.offheight} (visual/global offwidth, offheight)")
+    # Shadows and reflections make Mesa's software renderer about 5x slower (0.2 vs 0.04 s a frame).
+    off_flags = () if effects else (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
     stride = max(1, int(round(rate_hz / fps)))
     renderer = _make_renderer(model, width, height)
     data = mujoco.MjData(model)
@@ -104,6 +106,8 @@ def render_video(model, qpos: np.ndarray, rate_hz: float, path: str | pathlib.Pa
                 data.qpos[:] = pose
                 mujoco.mj_forward(model, data)
                 renderer.update_scene(data, camera=camera)
+                for flag in off_flags:
+                    renderer.scene.flags[flag] = False
                 writer.append_data(renderer.render())
     finally:
         renderer.close()
