@@ -122,6 +122,8 @@ def test_csv_has_exactly_the_columns(tmp_path):
     assert {line.rsplit(",", 1)[1] for line in lines[1:]} == {"0", "1"}
     with pytest.raises(ValueError, match=">= 100 Hz"):
         write_csv(traj, tmp_path / "slow.csv", rate_hz=50)
+    with pytest.raises(ValueError, match="sampled at 50 Hz"):
+        write_csv(traj.every(20), tmp_path / "coarse.csv")
 
 
 def test_per_step_velocity_and_tracking_error_known_answers():
@@ -263,6 +265,8 @@ def test_eval_config_forces_the_papers_rates():
     evaluated = suite.eval_config(trained)
     assert (evaluated.env.physics_dt_s, evaluated.env.control_dt_s, evaluated.env.model_variant) == (0.0005, 0.001, "full")
     assert evaluated.env.episode_steps * evaluated.env.physics_dt_s == pytest.approx(5.0)
+    assert evaluated.env.init_joint_noise_rad == 0.0 and evaluated.env.push_probability == 0.0
+    assert evaluated.env.max_abs_angle_rad == trained.env.max_abs_angle_rad
     assert evaluated.reward == trained.reward and evaluated.es == trained.es
 
 
@@ -446,3 +450,17 @@ def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["metadata"]["best_return"] == 1.5 and report["metadata"]["generation"] == 3
     assert report["scenarios"]["speed_vx_+0.0"]["tracking_error"]["vx_mps"] == pytest.approx(BIAS_VX, abs=1e-3)
+
+
+def test_a_failed_render_keeps_the_scores(tmp_path, monkeypatch):
+    from hzd_mjx.evaluate import video
+
+    def no_gl(*args, **kwargs):
+        raise video.RenderUnavailable("video: no OpenGL backend works (MUJOCO_GL='egl': test)")
+
+    monkeypatch.setattr(video, "render_video", no_gl)
+    short = scenarios.constant_speed("short_walk", 0.5, 0.0, 2.0)
+    report = suite.run_suite(_context(tmp_path, video=True), [suite.ScenarioTask(short)], progress=False)
+    entry = report["scenarios"]["short_walk"]
+    assert report["errors"] == {} and entry["video"] is None and entry["video_error"].startswith("video: no OpenGL")
+    assert entry["survived_s"] == 2.0 and (tmp_path / "short_walk.csv").is_file()

@@ -72,12 +72,15 @@ class FloquetTask:
 
 def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_DT_S) -> config_lib.Config:
     """The training config at the paper's rates (physics `physics_dt_s`, control 1 kHz) with the full
-    collision model, whatever the training settings were; the episode keeps its length in seconds."""
+    collision model, whatever the training settings were, and deterministic: no initial-state noise,
+    no random pushes or command changes (scenarios say what happens). The episode keeps its length
+    in seconds; everything else (termination limits, solver iterations, controller, policy) is kept."""
     substeps = int(round(PAPER_CONTROL_DT_S / physics_dt_s))
     episode_s = config.env.episode_steps * config.env.physics_dt_s
     episode_steps = substeps * max(1, int(round(episode_s / PAPER_CONTROL_DT_S)))
     env = dataclasses.replace(config.env, physics_dt_s=physics_dt_s, control_dt_s=PAPER_CONTROL_DT_S,
-                              model_variant="full", episode_steps=episode_steps)
+                              model_variant="full", episode_steps=episode_steps, init_joint_noise_rad=0.0,
+                              init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0)
     result = dataclasses.replace(config, env=env)
     result.check()
     return result
@@ -140,6 +143,8 @@ def _render(context: EvalContext, scenario: Scenario, traj: Trajectory, model, p
         path = render_video(model, traj.qpos, traj.rate_hz, out / f"{scenario.name}.mp4")
     except RenderUnavailable as error:
         return {"video": None, "video_error": str(error)}
+    except Exception as error:  # noqa: BLE001 -- a failed video must not lose the run's scores
+        return {"video": None, "video_error": f"video: {error.__class__.__name__}: {' '.join(str(error).split())}"}
     return {"video": path.name}
 
 

@@ -77,6 +77,8 @@ def csv_rows(traj: Trajectory, rate_hz: float = 200.0) -> np.ndarray:
     """The CSV table, (rows, 15) in CSV_COLUMNS order, at >= rate_hz (an integer stride of traj)."""
     if rate_hz < MIN_CSV_RATE_HZ:
         raise ValueError(f"csv rate must be >= {MIN_CSV_RATE_HZ:g} Hz, got {rate_hz:g}")
+    if len(traj) > 1 and traj.rate_hz < MIN_CSV_RATE_HZ * (1 - 1e-6):
+        raise ValueError(f"csv: the trajectory is sampled at {traj.rate_hz:g} Hz; the CSV needs >= {MIN_CSV_RATE_HZ:g} Hz")
     stride = max(1, int(np.floor(traj.rate_hz / rate_hz + 1e-9))) if len(traj) > 1 else 1
     sub = traj.every(stride)
     return np.column_stack([sub.t, sub.cmd, sub.pelvis_pos, sub.pelvis_vel[:, :2], sub.rpy, sub.force,
