@@ -130,7 +130,8 @@ def summarize(scenario: Scenario, traj: Trajectory) -> dict:
     }
 
 
-def _render(context: EvalContext, scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, out: pathlib.Path) -> dict:
+def _render(scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, out: pathlib.Path) -> dict:
+    """{'video': file name} or {'video': None, 'video_error': one line}; never raises."""
     from hzd_mjx.evaluate.video import RenderUnavailable, render_video
 
     if traj.qpos is None:
@@ -149,6 +150,7 @@ def _render(context: EvalContext, scenario: Scenario, traj: Trajectory, model, p
 
 
 def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
+    """Simulates one scenario and writes <name>.csv, <name>.png (and <name>.mp4, limit_cycles.png)."""
     scenario = task.scenario
     config = _config_for(context, scenario)
     model = load_model(context.model_xml, config.env.physics_dt_s)
@@ -158,7 +160,7 @@ def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
     result["csv"] = write_csv(traj, out / f"{scenario.name}.csv", context.csv_hz).name
     result["figure"] = plots.plot_tracking(traj, out / f"{scenario.name}.png", scenario.name).name
     if context.video:
-        result.update(_render(context, scenario, traj, model, config.env.physics_dt_s, out))
+        result.update(_render(scenario, traj, model, config.env.physics_dt_s, out))
     if task.limit_cycle:
         cycles = metrics.limit_cycle(traj, LIMIT_CYCLE_SETTLE_S)
         figure = plots.plot_limit_cycles(cycles, out / "limit_cycles.png", f"limit cycles, {scenario.name}, t >= {LIMIT_CYCLE_SETTLE_S:g} s")
@@ -169,6 +171,7 @@ def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
 
 
 def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
+    """Bisects the push force in one direction at 0.5 m/s; survive = no fall within 10 s."""
     simulate = _simulate_fn(context)
     config = context.config
     model = load_model(context.model_xml, config.env.physics_dt_s)
@@ -181,6 +184,7 @@ def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
 
 
 def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
+    """Floquet multipliers of the runner's step-to-step return map; writes floquet.png."""
     config = context.config
     model = load_model(context.model_xml, config.env.physics_dt_s)
     x_star, return_map_fn = _make_return_map_fn(context)(context.theta, config, model=model, speed=task.speed)
