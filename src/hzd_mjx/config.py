@@ -373,9 +373,10 @@ def resolve_preset(name_or_path: str | pathlib.Path) -> pathlib.Path:
     path = pathlib.Path(name_or_path)
     if path.exists():
         return path
-    candidate = PRESET_DIR / f"{name_or_path}.yaml"
-    if candidate.exists():
-        return candidate
+    for directory in (PRESET_DIR, pathlib.Path.cwd() / "configs"):
+        candidate = directory / f"{name_or_path}.yaml"
+        if candidate.exists():
+            return candidate
     raise ConfigError(f"config: no such config file or preset: {name_or_path}")
 
 

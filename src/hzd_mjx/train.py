@@ -1,0 +1,119 @@
+"""`python -m hzd_mjx.train`: train the HZD walking policy with Evolution Strategies.
+
+    python -m hzd_mjx.train                                      # default preset, best backend here
+    python -m hzd_mjx.train --config configs/smoke.yaml --run-dir runs/smoke
+    python -m hzd_mjx.train --config paper es.sigma=0.05 train.num_generations=500
+    python -m hzd_mjx.train --run-dir runs/smoke --resume        # continue exactly where it stopped
+    python -m hzd_mjx.train --config cpu --coordinator 10.0.0.1:1234 --num-processes 2 --process-id 0
+
+Overrides are KEY=VALUE with dotted keys of the config (configs/*.yaml show them). Ctrl-C (or SIGTERM)
+finishes the current generation and saves a checkpoint. Metrics go to RUN_DIR/metrics.jsonl and
+RUN_DIR/tensorboard; checkpoints to RUN_DIR/gen_NNNNNN/; the resolved config to RUN_DIR/config.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+import sys
+import time
+
+from hzd_mjx import config as config_lib
+
+DEFAULT_CPU_PRESET = "cpu"
+DEFAULT_GPU_PRESET = "gpu"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m hzd_mjx.train", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. es.sigma=0.05")
+    parser.add_argument("--config", help="a YAML file or a preset name in configs/ (default: cpu, or gpu on a GPU)")
+    parser.add_argument("--run-dir", help="where checkpoints and metrics go (default: runs/<preset>-<time>)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its newest valid checkpoint")
+    parser.add_argument("--backend", choices=("auto", "native", "mjx"), help="physics backend (overrides train.backend)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per generation instead)")
+    group = parser.add_argument_group("several processes or machines (JAX distributed runtime, gloo on CPU)")
+    group.add_argument("--coordinator", help="HOST:PORT of process 0")
+    group.add_argument("--num-processes", type=int, default=1)
+    group.add_argument("--process-id", type=int, default=0)
+    return parser
+
+
+def _default_preset() -> str:
+    import jax
+
+    return DEFAULT_GPU_PRESET if jax.default_backend() in ("gpu", "cuda", "rocm") else DEFAULT_CPU_PRESET
+
+
+def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib.Path]:
+    """The run's config and run directory, validated before anything is compiled."""
+    overrides = list(args.overrides)
+    if args.backend:
+        overrides.append(f"train.backend={args.backend}")
+    if args.resume:
+        if not args.run_dir:
+            raise config_lib.ConfigError("config: --resume needs --run-dir DIR")
+        run_dir = pathlib.Path(args.run_dir)
+        saved = run_dir / "config.yaml"
+        if not saved.exists():
+            raise config_lib.ConfigError(f"config: --resume: {saved} not found (is {run_dir} a run directory?)")
+        if args.config:
+            raise config_lib.ConfigError("config: --resume uses the run's saved config.yaml; pass overrides, not --config")
+        return config_lib.load_config(saved, overrides), run_dir
+    preset = args.config or _default_preset()
+    config = config_lib.load_config(preset, overrides)
+    if args.run_dir:
+        run_dir = pathlib.Path(args.run_dir)
+    else:
+        run_dir = pathlib.Path("runs") / f"{pathlib.Path(preset).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return config, run_dir
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.coordinator:
+            from hzd_mjx.es import distributed
+
+            distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        config, run_dir = resolve_config(args)
+        from hzd_mjx.es import distributed
+        import jax
+
+        from hzd_mjx.backends import resolve_backend
+
+        backend = resolve_backend(config.train.backend)
+        devices = jax.local_device_count() if backend == "mjx" else 1
+        distributed.check_divisible(config.es.population_size, devices, jax.process_count())
+        if run_dir.exists() and any(run_dir.glob("gen_*")) and not args.resume:
+            raise config_lib.ConfigError(f"config: run directory {run_dir} already holds checkpoints; pass --resume to continue it "
+                                         "or choose a new --run-dir")
+        from hzd_mjx.trainer import Trainer
+
+        print(f"hzd_mjx.train: backend {backend}, population {config.es.population_size}, "
+              f"{config.train.num_generations} generations, run dir {run_dir}")
+        trainer = Trainer(config, run_dir, resume=args.resume,
+                          log_fn=_line_logger if args.no_progress else None)
+        records = trainer.run(progress=not args.no_progress)
+    except config_lib.ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("aborted", file=sys.stderr)
+        return 130
+    if records:
+        last = records[-1]
+        print(f"done: generation {last['generation']}, mean return {last['mean_return']:.2f}, "
+              f"best {last['best_fitness']:.2f}; checkpoints in {run_dir}")
+    return 0
+
+
+def _line_logger(record: dict) -> None:
+    print(f"gen {record['generation']:5d}  mean {record['mean_return']:9.2f}  best {record['best_fitness']:9.2f}  "
+          f"len {record['mean_length_steps']:7.0f}  {record['samples_per_s']:9.0f} samples/s", flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
