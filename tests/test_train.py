@@ -1,0 +1,111 @@
+"""python -m hzd_mjx.train: the smoke preset end to end, exact resume (also after SIGKILL), config errors."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hzd_mjx import checkpoint, config as config_lib
+from hzd_mjx.train import main
+from hzd_mjx.trainer import Trainer, read_metrics
+
+TINY = ["env.episode_steps=200", "es.population_size=4", "train.checkpoint_every=1", "train.backend=native"]
+
+
+def _run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hzd_mjx.train", "--no-progress", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _sha(run_dir) -> str:
+    mean, _, _ = checkpoint.load_params(run_dir)
+    return checkpoint.params_sha256(mean)
+
+
+def test_smoke_preset_from_the_cli(tmp_path):
+    run_dir = tmp_path / "smoke"
+    completed = _run_cli("--config", "configs/smoke.yaml", "--run-dir", str(run_dir))
+    assert completed.returncode == 0, completed.stderr[-2000:]
+    assert (run_dir / "config.yaml").exists()
+    assert len(list(run_dir.glob("gen_*"))) == 3  # checkpoint every generation, last 3 kept
+    records = read_metrics(run_dir)
+    assert [r["generation"] for r in records] == list(range(1, 11))
+    for key in ("mean_return", "best_fitness", "mean_length_steps", "samples_per_s", "reward/vx"):
+        assert np.isfinite(records[-1][key])
+    assert any((run_dir / "tensorboard").iterdir())
+    # The smoke preset learns: the mean return over its last three generations beats its first three.
+    returns = [r["mean_return"] for r in records]
+    assert np.mean(returns[-3:]) > np.mean(returns[:3]), returns
+    saved = config_lib.load_config(run_dir / "config.yaml")
+    assert saved.es.population_size == 16
+
+
+def test_resume_continues_exactly(tmp_path):
+    straight = tmp_path / "straight"
+    main(["--config", "smoke", "--run-dir", str(straight), *TINY, "train.num_generations=4"])
+    split = tmp_path / "split"
+    main(["--config", "smoke", "--run-dir", str(split), *TINY, "train.num_generations=2"])
+    assert checkpoint.load_params(split)[2]["generation"] == 2
+    assert main(["--run-dir", str(split), "--resume", "train.num_generations=4"]) == 0
+    assert checkpoint.load_params(split)[2]["generation"] == 4
+    assert _sha(split) == _sha(straight)
+    generations = [r["generation"] for r in read_metrics(split)]
+    assert generations == [1, 2, 3, 4]
+
+
+def test_resume_after_sigkill(tmp_path):
+    straight = tmp_path / "straight"
+    assert main(["--config", "smoke", "--run-dir", str(straight), *TINY, "train.num_generations=6"]) == 0
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, "-m", "hzd_mjx.train", "--no-progress", "--config", "smoke",
+                                "--run-dir", str(killed), *TINY, "train.num_generations=6", "env.episode_steps=1000"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list(killed.glob("gen_*"))) < 2:
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    saved = checkpoint.load_params(killed)[2]["generation"]
+    assert 1 <= saved < 6
+    # Resume with the straight run's episode length (the killed run's was longer only to slow it down).
+    assert main(["--run-dir", str(killed), "--resume", "env.episode_steps=200"]) == 0
+    # The killed run trained its first generations on longer episodes, so compare it with a run that did the same.
+    reference = tmp_path / "reference"
+    assert main(["--config", "smoke", "--run-dir", str(reference), *TINY, "train.num_generations=" + str(saved),
+                 "env.episode_steps=1000"]) == 0
+    assert main(["--run-dir", str(reference), "--resume", "env.episode_steps=200", "train.num_generations=6"]) == 0
+    assert _sha(killed) == _sha(reference)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("es.sigma=0", "es.sigma"),
+    ("es.population_size=7", "es.population_size"),
+    ("es.sigmaa=0.1", "es.sigmaa"),
+    ("env.control_dt_s=0.0007", "env.control_dt_s"),
+])
+def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, override, key):
+    completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), override, timeout=60)
+    assert completed.returncode == 2
+    lines = completed.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], completed.stderr
+    assert not (tmp_path / "bad").exists()
+
+
+def test_population_must_divide_over_processes():
+    from hzd_mjx.es import distributed
+
+    with pytest.raises(config_lib.ConfigError, match="es.population_size"):
+        distributed.check_divisible(6, 1, 4)
+
+
+def test_refuses_to_overwrite_a_run(tmp_path):
+    run_dir = tmp_path / "run"
+    assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 0
+    assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 2
