@@ -74,31 +74,39 @@ class NativeBackend:
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
         return self.batch.bind("site_xpos"), self.batch.bind("subtree_com")
 
-    def reset(self, initial_qpos: np.ndarray) -> None:
-        self.batch.reset(keyframe=0, stage=mujoco.mjtStage.mjSTAGE_NONE)
+    def reset(self, initial_qpos: np.ndarray, initial_qvel: np.ndarray | None = None) -> None:
+        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         self._qpos[:] = initial_qpos
-        self._qvel[:] = 0.0
+        self._qvel[:] = 0.0 if initial_qvel is None else initial_qvel
         self._ctrl[:] = 0.0
         self._xfrc[:] = 0.0
         self.batch.forward()
 
     def rollout(self, thetas: np.ndarray, episodes: episode_lib.Episode, num_ticks: int | None = None,
-                recorder: Recorder | None = None, inject: Callable[[int, "NativeBackend"], None] | None = None) -> core.RolloutResult:
+                recorder: Recorder | None = None, inject: Callable[[int, "NativeBackend"], None] | None = None,
+                start: tuple[np.ndarray, np.ndarray, core.Carry, int] | None = None) -> core.RolloutResult:
         """Runs one batch of num_envs rollouts to the end of the episode (or until all have ended).
 
         thetas: (num_envs, num_params); episodes: a batched Episode with num_envs rows.
         inject: test hook called before each tick (e.g. to corrupt one simulation's state).
+        start: (qpos, qvel, carry, first tick) to continue from a saved state instead of the episode's reset
+          (num_ticks then counts from that tick).
         """
         env = self.config.env
         num_ticks = env.num_ticks if num_ticks is None else num_ticks
         thetas = jnp.asarray(thetas, jnp.float32)
-        self.reset(np.asarray(self._initial_qpos(episodes), np.float64))
-        site_xpos, subtree_com = self._kinematics()
-        carry = self._start(thetas, episodes, self._qpos, self._qvel, site_xpos, subtree_com)
+        if start is None:
+            self.reset(np.asarray(self._initial_qpos(episodes), np.float64))
+            site_xpos, subtree_com = self._kinematics()
+            carry = self._start(thetas, episodes, self._qpos, self._qvel, site_xpos, subtree_com)
+            first_tick = 0
+        else:
+            qpos, qvel, carry, first_tick = start
+            self.reset(qpos, qvel)
         pelvis = self.index.layout.pelvis_body
         servo_ids = self.index.servo_ids
         expected_time = 0.0
-        for tick in range(num_ticks):
+        for tick in range(first_tick, first_tick + num_ticks):
             if inject is not None:
                 inject(tick, self)
             # A simulation that went non-finite, or that MuJoCo reset after a divergence (its clock restarts),

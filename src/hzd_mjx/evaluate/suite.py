@@ -70,17 +70,22 @@ class FloquetTask:
     speed: float = 0.5
 
 
+EVAL_SOLVER_ITERATIONS = 50
+
+
 def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_DT_S) -> config_lib.Config:
     """The training config at the paper's rates (physics `physics_dt_s`, control 1 kHz) with the full
     collision model, whatever the training settings were, and deterministic: no initial-state noise,
     no random pushes or command changes (scenarios say what happens). The episode keeps its length
-    in seconds; everything else (termination limits, solver iterations, controller, policy) is kept."""
+    in seconds; the Newton solver gets EVAL_SOLVER_ITERATIONS (it stops early once converged); everything
+    else (termination limits, controller, policy) is kept."""
     substeps = int(round(PAPER_CONTROL_DT_S / physics_dt_s))
     episode_s = config.env.episode_steps * config.env.physics_dt_s
     episode_steps = substeps * max(1, int(round(episode_s / PAPER_CONTROL_DT_S)))
     env = dataclasses.replace(config.env, physics_dt_s=physics_dt_s, control_dt_s=PAPER_CONTROL_DT_S,
                               model_variant="full", episode_steps=episode_steps, init_joint_noise_rad=0.0,
-                              init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0)
+                              init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0,
+                              solver_iterations=EVAL_SOLVER_ITERATIONS, ls_iterations=EVAL_SOLVER_ITERATIONS)
     result = dataclasses.replace(config, env=env)
     result.check()
     return result
@@ -103,14 +108,16 @@ def _make_return_map_fn(context: EvalContext) -> Callable:
 
 
 def load_model(model_xml: str | None, physics_dt_s: float):
-    """The user's MJCF at the evaluation timestep, or None (the runner builds the full model)."""
+    """The user's MJCF at the evaluation timestep with the PD servos added, or None (the runner builds the full model)."""
     if model_xml is None:
         return None
     import mujoco
 
-    model = mujoco.MjModel.from_xml_path(model_xml)
-    model.opt.timestep = physics_dt_s
-    return model
+    from hzd_mjx.robot import cassie
+
+    spec = mujoco.MjSpec.from_file(str(model_xml))
+    spec.option.timestep = physics_dt_s
+    return cassie.add_pd_actuators(spec).compile()
 
 
 def _config_for(context: EvalContext, scenario: Scenario) -> config_lib.Config:
