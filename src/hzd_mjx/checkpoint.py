@@ -134,7 +134,9 @@ def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = Fals
         template = _storable_template(state_template)
         saved, wanted = metadata["state_spec"], _spec(template)
         if saved != wanted:
-            raise _NotThisState(f"checkpoint: {path}: the template does not match the saved state (leaves {wanted[:4]}... vs saved {saved[:4]}...)")
+            i = next((i for i, (a, b) in enumerate(zip(saved, wanted)) if a != b), min(len(saved), len(wanted)))
+            first = f"leaf {i}: saved {saved[i] if i < len(saved) else 'none'}, template {wanted[i] if i < len(wanted) else 'none'}"
+            raise _NotThisState(f"checkpoint: {path}: the template does not match the saved state ({len(saved)} vs {len(wanted)} leaves; {first})")
         items["state"] = ocp.args.StandardRestore(template)
     elif raw_state and metadata["has_state"]:
         items["state"] = ocp.args.StandardRestore()
