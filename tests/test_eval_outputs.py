@@ -113,10 +113,12 @@ def test_csv_has_exactly_the_columns(tmp_path):
     assert lines[0] == "t,cmd_vx,cmd_vy,x,y,z,vx,vy,roll,pitch,yaw,fx,fy,fz,fell"
     assert tuple(lines[0].split(",")) == CSV_COLUMNS
     table = read_csv(path)
-    assert len(table["t"]) == len(lines) - 1 == int(np.ceil(len(traj) / 5))
-    assert np.all(np.diff(table["t"]) == pytest.approx(0.005))  # 200 Hz
-    np.testing.assert_allclose(table["vx"], traj.pelvis_vel[::5, 0], rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(table["yaw"], traj.rpy[::5, 2], atol=1e-7)
+    strided = int(np.ceil(len(traj) / 5))  # every 5th sample, plus the last one when the stride skips it
+    assert len(table["t"]) == len(lines) - 1 == strided + (1 if (len(traj) - 1) % 5 else 0)
+    assert table["t"][-1] == pytest.approx(traj.t[-1])
+    assert np.all(np.diff(table["t"][:strided]) == pytest.approx(0.005))  # 200 Hz
+    np.testing.assert_allclose(table["vx"][:strided], traj.pelvis_vel[::5, 0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(table["yaw"][:strided], traj.rpy[::5, 2], atol=1e-7)
     assert set(np.unique(table["fell"])) == {0.0, 1.0} and table["t"][np.argmax(table["fell"])] == pytest.approx(6.0)
     assert table["fx"].max() == 25.0 and np.count_nonzero(table["fx"]) == 20  # 0.1 s at 200 Hz
     assert {line.rsplit(",", 1)[1] for line in lines[1:]} == {"0", "1"}

@@ -58,7 +58,8 @@ class _Recorder:
         # The controller's stance (symmetry.LEFT/RIGHT) -> the trajectory's (0 right, 1 left).
         rows["stance"].append(0 if int(controller.stance[self.sim]) == symmetry.RIGHT else 1)
         step_time = self.backend.config.controller.step_time_s
-        rows["phase"].append(min((time_s - float(controller.step_start_time_s[self.sim])) / step_time, 1.0 - 1e-9))
+        tau = (time_s - float(controller.step_start_time_s[self.sim])) / step_time  # float32 start time
+        rows["phase"].append(min(max(tau, 0.0), 1.0 - 1e-9))
 
     def trajectory(self) -> Trajectory:
         layout = self.backend.index.layout

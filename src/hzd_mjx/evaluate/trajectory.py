@@ -74,15 +74,21 @@ class Trajectory:
 
 
 def csv_rows(traj: Trajectory, rate_hz: float = 200.0) -> np.ndarray:
-    """The CSV table, (rows, 15) in CSV_COLUMNS order, at >= rate_hz (an integer stride of traj)."""
+    """The CSV table, (rows, 15) in CSV_COLUMNS order, at >= rate_hz (an integer stride of traj).
+
+    The last sample is always kept, so a run that ends in a fall shows `fell` = 1 in its last row.
+    """
     if rate_hz < MIN_CSV_RATE_HZ:
         raise ValueError(f"csv rate must be >= {MIN_CSV_RATE_HZ:g} Hz, got {rate_hz:g}")
     if len(traj) > 1 and traj.rate_hz < MIN_CSV_RATE_HZ * (1 - 1e-6):
         raise ValueError(f"csv: the trajectory is sampled at {traj.rate_hz:g} Hz; the CSV needs >= {MIN_CSV_RATE_HZ:g} Hz")
     stride = max(1, int(np.floor(traj.rate_hz / rate_hz + 1e-9))) if len(traj) > 1 else 1
-    sub = traj.every(stride)
-    return np.column_stack([sub.t, sub.cmd, sub.pelvis_pos, sub.pelvis_vel[:, :2], sub.rpy, sub.force,
-                            sub.fell.astype(float)])
+    rows = np.arange(0, len(traj), stride)
+    if len(traj) and rows[-1] != len(traj) - 1:
+        rows = np.append(rows, len(traj) - 1)
+    columns = [traj.t[rows], traj.cmd[rows], traj.pelvis_pos[rows], traj.pelvis_vel[rows, :2], traj.rpy[rows],
+               traj.force[rows], traj.fell[rows].astype(float)]
+    return np.column_stack(columns)
 
 
 def write_csv(traj: Trajectory, path: str | pathlib.Path, rate_hz: float = 200.0) -> pathlib.Path:

@@ -1,0 +1,108 @@
+"""The evaluation runner on the real robot: the built-in suite on an untrained policy, another MJCF, the
+return map's state mapping, and the recorded trajectory against the simulation."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import mujoco
+
+from hzd_mjx import checkpoint, config as config_lib
+from hzd_mjx.evaluate import cli, runner, suite
+from hzd_mjx.evaluate.scenarios import Command, Push, Scenario
+from hzd_mjx.evaluate.trajectory import CSV_COLUMNS
+from hzd_mjx.policy import make_policy
+from hzd_mjx.robot import cassie
+
+
+@pytest.fixture(scope="module")
+def untrained(tmp_path_factory):
+    """A checkpoint of an untrained (random) policy, trained with the smoke preset's settings."""
+    config = config_lib.load_config("smoke")
+    theta = np.asarray(make_policy(config.policy).init(jax.random.PRNGKey(0)))
+    run_dir = tmp_path_factory.mktemp("untrained")
+    checkpoint.CheckpointManager(run_dir).save(0, None, theta, config_lib.to_dict(config), {"best_return": 0.0})
+    return run_dir, theta, config
+
+
+def test_builtin_suite_on_an_untrained_policy(untrained, tmp_path, capsys):
+    run_dir, _, _ = untrained
+    out = tmp_path / "eval"
+    status = cli.main(["--checkpoint", str(run_dir), "--out", str(out), "--no-progress"])
+    report = json.loads((out / "report.json").read_text())
+    scenarios = report["scenarios"]
+    assert {"fixed_speed", "varying_speed", "speed_vx_+0.5", "push_forward_25N_vx_+0.0"} <= set(scenarios)
+    for name, entry in scenarios.items():
+        # A random policy cannot walk: it is reported falling, early.
+        assert entry["fell"] is True and entry["survived_s"] < 5.0, (name, entry)
+        with open(out / f"{name}.csv") as handle:
+            rows = list(csv.reader(handle))
+        assert tuple(rows[0]) == CSV_COLUMNS
+        fell = [float(r[-1]) for r in rows[1:]]
+        assert fell[-1] == 1.0 and fell[0] == 0.0
+        times = np.array([float(r[0]) for r in rows[1:]])
+        assert np.all(np.diff(times) <= 0.005 + 1e-9)  # >= 200 Hz
+    assert list(out.glob("*.png"))
+    assert set(report["max_push_N"]) == {"forward", "backward", "left", "right"}
+    assert status in (0, 1)  # the Floquet analysis of a gait that falls reports an error entry
+
+
+def test_trajectory_records_schedules_and_steps(untrained):
+    """The runner's trajectory holds the scenario's commands and pushes, the controller's stance and phase,
+    and a continuous pelvis path starting at the standing keyframe."""
+    _, theta, config = untrained
+    config = suite.eval_config(config)
+    scenario = Scenario("short", 0.5, (Command(0.0, 0.3, 0.0), Command(0.2, -0.2, 0.1)),
+                        (Push(0.1, 0.05, (30.0, 0.0, 0.0)),))
+    traj = runner.simulate(scenario, theta, config)
+    assert len(traj) == 500 and not traj.fell.any()
+    np.testing.assert_allclose(traj.t[:3], [0.0, 0.001, 0.002])
+    assert traj.force[120, 0] == 30.0 and traj.force[160, 0] == 0.0
+    np.testing.assert_allclose(traj.cmd[100], [0.3, 0.0])
+    np.testing.assert_allclose(traj.cmd[300], [-0.2, 0.1], atol=1e-7)
+    np.testing.assert_allclose(traj.pelvis_pos[0, 2], cassie.STANDING_PELVIS_HEIGHT_M, atol=1e-6)
+    assert np.all(np.abs(np.diff(traj.pelvis_pos, axis=0)).max(axis=0) < 0.01)  # continuous at 1 kHz
+    # Right stance first, the legs swap at t_step = 0.35 s, and the phase restarts there.
+    assert traj.stance[0] == 0 and traj.stance[-1] == 1
+    swap = int(np.flatnonzero(np.diff(traj.stance))[0]) + 1
+    assert abs(traj.t[swap] - config.controller.step_time_s) < 1.5e-3
+    assert traj.phase[swap] < 0.01 and traj.phase[swap - 1] > 0.99
+    assert traj.phase.min() >= 0 and traj.phase.max() < 1
+
+
+def test_reduced_state_round_trip():
+    model = cassie.make_model("full")
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    qpos = data.qpos.copy()
+    qpos[3:7] = np.array([0.99, 0.05, -0.08, 0.1]) / np.linalg.norm([0.99, 0.05, -0.08, 0.1])
+    qvel = np.zeros(model.nv)
+    qvel[:6] = [0.3, -0.1, 0.05, 0.2, -0.1, 0.3]
+    x = runner.reduced_state(qpos, qvel)
+    assert x.shape == (len(runner.REDUCED_STATE),)
+    perturbed = x + 1e-3 * np.arange(1, x.size + 1)
+    qpos2, qvel2 = runner._apply_reduced(qpos, qvel, perturbed)
+    np.testing.assert_allclose(runner.reduced_state(qpos2, qvel2), perturbed, atol=1e-6)
+    np.testing.assert_allclose(qpos2[7:], qpos[7:])
+    np.testing.assert_allclose(qvel2[6:], qvel[6:])
+
+
+def test_return_map_of_a_falling_gait_says_so(untrained):
+    _, theta, config = untrained
+    with pytest.raises(RuntimeError, match="fell"):
+        runner.make_return_map(theta, suite.eval_config(config), settle_s=2.0)
+
+
+def test_model_xml_runs_on_the_reference_mjcf(untrained, tmp_path, reference_model_path):
+    run_dir, _, _ = untrained
+    out = tmp_path / "ref"
+    status = cli.main(["--checkpoint", str(run_dir), "--out", str(out), "--scenario", "fixed_speed",
+                       "--model-xml", str(reference_model_path), "--no-progress"])
+    assert status == 0
+    entry = json.loads((out / "report.json").read_text())["scenarios"]["fixed_speed"]
+    assert entry["survived_s"] > 0.2
