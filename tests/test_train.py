@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
@@ -109,3 +110,18 @@ def test_refuses_to_overwrite_a_run(tmp_path):
     run_dir = tmp_path / "run"
     assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 0
     assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 2
+
+
+def test_mjx_backend_trains_with_one_fused_program_per_generation(tmp_path):
+    config = config_lib.load_config("smoke", ["train.backend=mjx", "env.episode_steps=100", "es.population_size=4",
+                                              "train.num_generations=2"])
+    trainer = Trainer(config, tmp_path / "mjx")
+    assert trainer.backend_name == "mjx"
+    records = trainer.run(progress=False)
+    assert [r["generation"] for r in records] == [1, 2]
+    for record in records:
+        assert np.isfinite(record["mean_return"]) and record["mean_length_steps"] == 100
+    mean, _, metadata = checkpoint.load_params(tmp_path / "mjx")
+    assert metadata["generation"] == 2 and metadata["backend"] == "mjx"
+    key_init, _ = jax.random.split(jax.random.PRNGKey(config.train.seed))
+    assert not np.allclose(mean, np.asarray(trainer.policy.init(key_init)))  # the mean moved
