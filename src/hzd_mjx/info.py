@@ -97,10 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     info = {"model": model_section(args.variant, args.timestep), "versions": versions_section(), "jax": jax_section(),
             "policy": policy_section()}
     if args.checkpoint:
+        from hzd_mjx.checkpoint import CheckpointError
+
         try:
             info["checkpoint"] = checkpoint_section(args.checkpoint)
-        except (FileNotFoundError, ValueError) as error:
-            print(f"error: --checkpoint {args.checkpoint}: {error}", file=sys.stderr)
+        except (CheckpointError, FileNotFoundError, ValueError) as error:
+            print(f"error: --checkpoint: {error}", file=sys.stderr)
             return 2
     if args.export_xml:
         from hzd_mjx.robot import cassie

@@ -20,6 +20,7 @@ import sys
 import time
 
 from hzd_mjx import config as config_lib
+from hzd_mjx.checkpoint import CheckpointError
 
 DEFAULT_CPU_PRESET = "cpu"
 DEFAULT_GPU_PRESET = "gpu"
@@ -79,10 +80,10 @@ def main(argv: list[str] | None = None) -> int:
 
             distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         config, run_dir = resolve_config(args)
-        from hzd_mjx.es import distributed
         import jax
 
         from hzd_mjx.backends import resolve_backend
+        from hzd_mjx.es import distributed
 
         backend = resolve_backend(config.train.backend)
         devices = jax.local_device_count() if backend == "mjx" else 1
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         trainer = Trainer(config, run_dir, resume=args.resume,
                           log_fn=_line_logger if args.no_progress else None)
         records = trainer.run(progress=not args.no_progress)
-    except config_lib.ConfigError as error:
+    except (config_lib.ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
