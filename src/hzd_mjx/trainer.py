@@ -231,10 +231,24 @@ class _MetricsWriter:
             self.tensorboard.close()
 
 
+class _NoProgress:
+    def update(self, n: int) -> None:
+        pass
+
+    def set_postfix(self, **values: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _progress(total: int, initial: int, enabled: bool):
+    """A tqdm bar (generation, returns, episode length, samples/s, ETA), or nothing."""
+    if not enabled:
+        return _NoProgress()
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, unit="gen", disable=not enabled, dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, unit="gen", dynamic_ncols=True)
 
 
 def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
