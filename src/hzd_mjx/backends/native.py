@@ -1,20 +1,37 @@
 """Native MuJoCo backend for CPUs: `mujoco.batch.Batch` on a thread pool, the jitted task on the whole batch.
 
 Per control tick: read the batch's live qpos/qvel (and kinematics computed by the previous step), run the
-jitted, vmapped `Task.tick` once for all simulations, write the servo controls and push forces, then step
-only the simulations still alive for `substeps` physics steps. The PD law runs inside MuJoCo at every
-physics step (`robot.cassie.add_pd_actuators`), so Python is visited once per control tick, not per step.
+jitted, vmapped `Task.tick` on the simulations, write the servo controls and push forces, then step only
+the simulations still alive for `substeps` physics steps. The PD law runs inside MuJoCo at every physics
+step (`robot.cassie.add_pd_actuators`), so Python is visited once per control tick, not per step.
+
+Pipelining (`pipeline=True`, off by default; four or more simulations): the batch is split into two halves
+and the controller of one half runs on a worker thread while `Batch.step` (which releases the GIL) steps
+the other half, so that idle cores can run the controller during the physics. Every simulation sees the
+same states, controls and ticks as in the plain loop, and the results are bit-identical to it (a test
+checks this; a half of ONE simulation is not: XLA compiles a batch of one differently, and a reward term
+then differs in its last bit, hence the minimum of four). The plain loop runs when a recorder or an inject
+hook is given, which see the whole batch. On the shared 2-core machine this project is measured on, the
+pipeline costs more CPU per step than it hides (a second controller call per tick, thread hand-offs), so
+it is off by default: benchmarks/RESULTS.md has the figures.
+
+The policy's parameters are split into their layers once per rollout (`policy.unravel`, vmapped) and
+flattened again inside the jitted tick, where XLA folds the flatten with the policy's own unravel: the
+tick then reads each member's weights in place instead of copying them out of the flat vector (for 256
+members and 5069 parameters, that copy cost more than the network itself). Same values, same bits.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import warnings
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 import mujoco
 import mujoco.batch
@@ -35,6 +52,7 @@ class NativeBackend:
     num_envs: int
     num_threads: int = 0
     model: mujoco.MjModel | None = None  # default: the configured Cassie variant with PD servos
+    pipeline: bool = False  # overlap the controller of one half-batch with the physics of the other (see above)
 
     def __post_init__(self) -> None:
         if self.model is None:
@@ -59,7 +77,8 @@ class NativeBackend:
             robots = observe(jnp.asarray(0), qpos, qvel, site_xpos, subtree_com)
             return jax.vmap(task.start)(thetas, episodes, robots)
 
-        def tick(tick_index, thetas, carry, episodes, qpos, qvel, site_xpos, subtree_com, finite):
+        def tick(tick_index, layers, carry, episodes, qpos, qvel, site_xpos, subtree_com, finite):
+            thetas = jax.vmap(lambda tree: ravel_pytree(tree)[0])(layers)  # folded away by XLA, see above
             robots = observe(tick_index, qpos, qvel, site_xpos, subtree_com)
             carry, servo, force = jax.vmap(task.tick)(thetas, carry, robots, episodes, finite)
             return carry, servo, force
@@ -68,7 +87,9 @@ class NativeBackend:
         self._initial_qpos = jax.jit(lambda episodes: common.batch_initial_qpos(index, episodes))
         self._start = jax.jit(start)
         self._tick = jax.jit(tick)
+        self._layers = jax.jit(jax.vmap(task.policy.unravel))
         self._result = jax.jit(jax.vmap(task.result))
+        self._worker: concurrent.futures.ThreadPoolExecutor | None = None
 
     # -----------------------------------------------------------------------------------------
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
@@ -103,30 +124,12 @@ class NativeBackend:
         else:
             qpos, qvel, carry, first_tick = start
             self.reset(qpos, qvel)
-        pelvis = self.index.layout.pelvis_body
-        servo_ids = self.index.servo_ids
-        expected_time = 0.0
-        for tick in range(first_tick, first_tick + num_ticks):
-            if inject is not None:
-                inject(tick, self)
-            # A simulation that went non-finite, or that MuJoCo reset after a divergence (its clock restarts),
-            # is marked diverged by the task and stepped no more.
-            finite = (np.isfinite(self._qpos).all(axis=1) & np.isfinite(self._qvel).all(axis=1)
-                      & (np.abs(self._time - expected_time) < 0.5 * env.physics_dt_s))
-            site_xpos, subtree_com = self._kinematics()
-            carry, servo, force = self._tick(jnp.asarray(tick), thetas, carry, episodes, self._qpos, self._qvel,
-                                             site_xpos, subtree_com, finite)
-            alive = np.asarray(carry.alive)
-            if recorder is not None:
-                recorder(tick, tick * env.control_dt_s, self.batch, carry)
-            if not alive.any():
-                break
-            ids = np.flatnonzero(alive)
-            self._ctrl[:, servo_ids] = np.asarray(servo)
-            self._xfrc[:, pelvis, :3] = np.asarray(force)
-            self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-            expected_time += env.substeps * env.physics_dt_s
-            self._time[~alive] = expected_time  # resting simulations keep the shared clock
+        layers = self._layers(thetas)
+        ticks = range(first_tick, first_tick + num_ticks)
+        if self.pipeline and self.num_envs >= 4 and recorder is None and inject is None:
+            carry = self._run_pipelined(layers, carry, episodes, ticks)
+        else:
+            carry = self._run_plain(layers, carry, episodes, ticks, recorder, inject)
         result = self._result(carry)
         diverged = int(np.asarray(result.diverged).sum())
         if diverged:
@@ -134,6 +137,101 @@ class NativeBackend:
             warnings.warn(f"native backend: {diverged} rollout(s) diverged (NaN/inf or reset) and count as falls "
                           f"with the worst return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=2)
         return jax.tree.map(np.asarray, result)
+
+    # -----------------------------------------------------------------------------------------
+    def _finite(self, rows: slice, expected_time: float) -> np.ndarray:
+        """A simulation that went non-finite, or that MuJoCo reset after a divergence (its clock restarts),
+        is marked diverged by the task and stepped no more."""
+        return (np.isfinite(self._qpos[rows]).all(axis=1) & np.isfinite(self._qvel[rows]).all(axis=1)
+                & (np.abs(self._time[rows] - expected_time) < 0.5 * self.config.env.physics_dt_s))
+
+    def _apply(self, rows: slice, servo: np.ndarray, force: np.ndarray) -> None:
+        self._ctrl[rows][:, self.index.servo_ids] = servo
+        self._xfrc[rows, self.index.layout.pelvis_body, :3] = force
+
+    def _step(self, rows: slice, alive: np.ndarray, expected_time: float) -> float:
+        """Steps the live simulations of rows for one control period; returns the new expected time."""
+        env = self.config.env
+        ids = rows.start + np.flatnonzero(alive)
+        if ids.size:
+            self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        expected_time += env.substeps * env.physics_dt_s
+        self._time[rows][~alive] = expected_time  # resting simulations keep the shared clock
+        return expected_time
+
+    def _run_plain(self, layers, carry: core.Carry, episodes, ticks: range, recorder: Recorder | None,
+                   inject: Callable[[int, "NativeBackend"], None] | None) -> core.Carry:
+        """The controller on the whole batch, then the physics, tick after tick."""
+        everyone = slice(0, self.num_envs)
+        expected_time = 0.0
+        for tick in ticks:
+            if inject is not None:
+                inject(tick, self)
+            finite = self._finite(everyone, expected_time)
+            site_xpos, subtree_com = self._kinematics()
+            carry, servo, force = self._tick(jnp.asarray(tick), layers, carry, episodes, self._qpos, self._qvel,
+                                             site_xpos, subtree_com, finite)
+            alive = np.asarray(carry.alive)
+            if recorder is not None:
+                recorder(tick, tick * self.config.env.control_dt_s, self.batch, carry)
+            if not alive.any():
+                break
+            self._apply(everyone, np.asarray(servo), np.asarray(force))
+            expected_time = self._step(everyone, alive, expected_time)
+        return carry
+
+    def _run_pipelined(self, layers, carry: core.Carry, episodes, ticks: range) -> core.Carry:
+        """Two half-batches in lockstep: half B's controller runs on the worker thread while half A steps,
+        then A's controller while B steps. Each half sees exactly the plain loop's sequence."""
+        if self._worker is None:
+            self._worker = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hzd-native-tick")
+        middle = self.num_envs // 2
+        halves = [_Half(rows, jax.tree.map(lambda x: x[rows], layers), jax.tree.map(lambda x: x[rows], carry),
+                        jax.tree.map(lambda x: x[rows], episodes))
+                  for rows in (slice(0, middle), slice(middle, self.num_envs))]
+
+        def launch(half: _Half, tick: int) -> concurrent.futures.Future:
+            # Copies of the half's inputs, taken before the other half's step can touch the batch.
+            rows = half.rows
+            site_xpos, subtree_com = self._kinematics()
+            inputs = (np.asarray(self._qpos[rows], np.float32), np.asarray(self._qvel[rows], np.float32),
+                      np.asarray(site_xpos[rows], np.float32), np.asarray(subtree_com[rows], np.float32),
+                      self._finite(rows, half.expected_time))
+            return self._worker.submit(self._tick_to_host, tick, half.layers, half.carry, half.episodes, *inputs)
+
+        def finish(half: _Half, future: concurrent.futures.Future) -> None:
+            half.carry, half.alive, servo, force = future.result()
+            half.ticked = True
+            self._apply(half.rows, servo, force)
+
+        def step(half: _Half) -> None:
+            if half.ticked:
+                half.expected_time = self._step(half.rows, half.alive, half.expected_time)
+
+        first, second = halves
+        ticks = list(ticks)
+        if ticks:
+            finish(first, launch(first, ticks[0]))
+        for i, tick in enumerate(ticks):
+            # A half whose simulations have all ended is neither ticked nor stepped again: its totals are final.
+            pending = launch(second, tick) if second.alive.any() else None
+            step(first)
+            if pending is not None:
+                finish(second, pending)
+            if i + 1 < len(ticks) and first.alive.any():
+                pending = launch(first, ticks[i + 1])
+            else:
+                pending = None
+            step(second)
+            if pending is not None:
+                finish(first, pending)
+            if not (first.alive.any() or second.alive.any()):
+                break
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), first.carry, second.carry)
+
+    def _tick_to_host(self, tick: int, layers, carry: core.Carry, episodes, *inputs) -> tuple[Any, ...]:
+        carry, servo, force = self._tick(jnp.asarray(tick), layers, carry, episodes, *inputs)
+        return carry, np.asarray(carry.alive), np.asarray(servo), np.asarray(force)
 
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
         """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs."""
@@ -147,3 +245,16 @@ class NativeBackend:
             rows = slice(start, start + self.num_envs)
             results.append(self.rollout(thetas[rows], jax.tree.map(lambda x: x[rows], episodes)))
         return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+
+
+@dataclasses.dataclass
+class _Half:
+    """One half of a pipelined batch: its rows and its rollout state."""
+
+    rows: slice
+    layers: Any
+    carry: core.Carry
+    episodes: episode_lib.Episode
+    alive: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(1, bool))  # until the first tick
+    ticked: bool = False  # has controls from at least one tick
+    expected_time: float = 0.0

@@ -1,0 +1,423 @@
+"""Physics throughput of both backends: the raw physics limit, closed-loop rollouts, whole ES generations.
+
+    python benchmarks/throughput.py                                   # native and MJX, CPU sizes
+    python benchmarks/throughput.py --backend native --batch 64 128 256 --json native.json
+    python benchmarks/throughput.py --backend mjx --config gpu --batch 1024 4096 16384   # on a GPU
+    python benchmarks/throughput.py --backend mjx --measure raw env.solver_iterations=1 env.ls_iterations=4
+
+For each backend and batch size, in one process, with the same model, timestep and threads:
+  raw          physics alone, zero control, every simulation stepped every tick. Native: `Batch.step(nstep=
+               substeps)`; MJX: a jitted, vmapped `lax.scan` of `mjx.step` shaped like the rollout.
+  replay       (native) the closed loop's own controls replayed with no controller: the same `Batch.step`
+               calls on the same simulations, so the same physics work, bit for bit (checked).
+  closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
+               native, as the trainer builds the backend, and with --pipelined also `pipeline=True`; the
+               jitted `rollout_fn` on MJX).
+  generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
+Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
+simulations still alive (what training gets); a native simulation that falls is stepped no more, an MJX
+one is frozen but still computed (`mjx_steps_computed_per_s` counts those). The policies are an ES
+population around a fresh initialisation (sigma from the config), which mostly survives short episodes:
+`alive_fraction` reports how much. ratio = closed / raw; ratio_replay = closed / replay.
+
+Each figure is the median of --repeats runs, interleaved so that the measurements of one repeat share the
+machine's load; `loadavg` is recorded because other processes may share the CPU. Compile times are
+reported separately (`compile_s`) and never enter a rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import statistics
+import sys
+import time
+from typing import Callable
+
+MEASURES = ("raw", "replay", "closed", "generation")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backend", choices=("native", "mjx", "all"), default="all")
+    parser.add_argument("--batch", type=int, nargs="+", help="batch sizes (default: 64 128 256 native, 64 MJX; "
+                        "1024 4096 16384 MJX on a GPU)")
+    parser.add_argument("--config", default="cpu", help="preset or YAML (default cpu; use gpu for MJX on a GPU)")
+    parser.add_argument("--episode-steps", type=int, help="physics steps per rollout (default 500 native, 200 MJX)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; medians are reported")
+    parser.add_argument("--generations", type=int, default=1, help="ES generations per generation measurement")
+    parser.add_argument("--threads", type=int, default=0, help="native threads (0: all cores)")
+    parser.add_argument("--measure", nargs="+", choices=MEASURES, default=list(MEASURES))
+    parser.add_argument("--pipelined", action="store_true", help="native: also measure the pipelined closed loop "
+                        "(NativeBackend(pipeline=True))")
+    parser.add_argument("--json", metavar="FILE", help="write the rows as a JSON list")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. env.solver_iterations=2")
+    return parser.parse_args(argv)
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared pieces.
+
+
+def load_config(args: argparse.Namespace, batch: int, episode_steps: int):
+    from hzd_mjx import config as config_lib
+
+    overrides = [*args.overrides, f"env.episode_steps={episode_steps}", f"es.population_size={batch}"]
+    return config_lib.load_config(args.config, overrides)
+
+
+def population(policy, batch: int, sigma: float, seed: int = 0):
+    """An antithetic ES population (batch, P) around a fresh initialisation, float32 numpy."""
+    import jax
+    import numpy as np
+
+    key_init, key_noise = jax.random.split(jax.random.PRNGKey(seed))
+    mean = np.asarray(policy.init(key_init))
+    eps = np.asarray(jax.random.normal(key_noise, (batch // 2, policy.num_params)))
+    return np.concatenate([mean + sigma * eps, mean - sigma * eps]).astype(np.float32)
+
+
+def member_keys(batch: int, seed: int = 1):
+    import jax
+
+    from hzd_mjx import es
+
+    return es.member_keys(jax.random.PRNGKey(seed), batch)
+
+
+def timed(fn: Callable[[], int]) -> tuple[int, float, float]:
+    """(physics steps, wall s, process CPU s) of one call of fn."""
+    start, start_cpu = time.perf_counter(), time.process_time()
+    steps = fn()
+    return steps, time.perf_counter() - start, time.process_time() - start_cpu
+
+
+def median_rate(samples: list[tuple[int, float, float]]) -> float:
+    return statistics.median(steps / seconds for steps, seconds, _ in samples)
+
+
+def median_cpu_us_per_step(samples: list[tuple[int, float, float]]) -> float:
+    return statistics.median(cpu / steps * 1e6 for steps, _, cpu in samples)
+
+
+def cpu_name() -> str:
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def loadavg() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Native MuJoCo.
+
+
+def bench_native(args: argparse.Namespace, batch: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    import numpy as np
+
+    from hzd_mjx import es
+    from hzd_mjx.backends.native import NativeBackend
+
+    config = load_config(args, batch, args.episode_steps or 500)
+    env = config.env
+    compile_start = time.perf_counter()
+    backend = NativeBackend(config, batch, args.threads)  # as the trainer builds it
+    pipelined = NativeBackend(config, batch, args.threads, model=backend.model, pipeline=True) if args.pipelined else None
+    thetas = population(backend.task.policy, batch, config.es.sigma)
+    keys = member_keys(batch)
+    episodes = backend._episodes(keys)
+    initial_qpos = np.asarray(backend._initial_qpos(episodes), np.float64)
+    servo_ids, pelvis = backend.index.servo_ids, backend.index.layout.pelvis_body
+
+    # One plain rollout compiles the jitted task and records what the physics was given at every tick.
+    alive_log, ctrl_log, force_log = [], [], []
+
+    def recorder(tick, time_s, batch_, carry):
+        alive_log.append(np.asarray(carry.alive))
+        if tick:  # the batch holds the controls of the previous tick until this tick's are written
+            ctrl_log.append(backend._ctrl.copy())
+            force_log.append(backend._xfrc[:, pelvis, :3].copy())
+
+    backend.rollout(thetas, episodes, recorder=recorder)
+    ctrl_log.append(backend._ctrl.copy())
+    force_log.append(backend._xfrc[:, pelvis, :3].copy())
+    final_qpos = backend._qpos.copy()
+    if pipelined is not None:
+        pipelined.evaluate(thetas, keys)  # compiles the half-batch shapes
+    compile_s = time.perf_counter() - compile_start
+
+    def closed(b) -> int:
+        return int(np.sum(b.evaluate(thetas, keys).length_steps))
+
+    def replay() -> int:
+        backend.reset(initial_qpos)
+        steps = 0
+        for alive, ctrl, force in zip(alive_log, ctrl_log, force_log):
+            if not alive.any():
+                break
+            backend._ctrl[:] = ctrl
+            backend._xfrc[:, pelvis, :3] = force
+            ids = np.flatnonzero(alive)
+            backend.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            steps += ids.size * env.substeps
+        return steps
+
+    def raw() -> int:
+        backend.reset(initial_qpos)
+        for _ in range(env.num_ticks):
+            backend.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        return batch * env.num_ticks * env.substeps
+
+    replay()
+    replay_identical = bool(np.array_equal(backend._qpos, final_qpos))
+
+    strategy, es_params = es.make_es(config.es, backend.task.policy.num_params)
+    es_state = strategy.init(jnp.asarray(thetas[0]), es_params)
+    generation_steps = [0]
+
+    def host_evaluate(keys_, population_):
+        result = backend.evaluate(population_, jnp.asarray(keys_))
+        generation_steps[0] += int(np.sum(result.length_steps))
+        return np.asarray(es.fitness_from_returns(jnp.asarray(result.total_return))), {}
+
+    generation_fn = es.make_split_generation_fn(strategy, host_evaluate, jit_evaluate=False)
+
+    def generations() -> int:
+        nonlocal es_state
+        generation_steps[0] = 0
+        for g in range(args.generations):
+            es_state, metrics = generation_fn(jax.random.PRNGKey(100 + g), es_state, es_params)
+        jax.block_until_ready(es_state)
+        return generation_steps[0]
+
+    if "generation" in args.measure:
+        start = time.perf_counter()
+        generation_fn(jax.random.PRNGKey(99), es_state, es_params)  # compiles ask and tell
+        compile_s += time.perf_counter() - start
+
+    measures: dict[str, Callable[[], int]] = {}
+    if "raw" in args.measure:
+        measures["raw"] = raw
+    if "replay" in args.measure:
+        measures["replay"] = replay
+    if "closed" in args.measure:
+        measures["closed"] = lambda: closed(backend)
+        if pipelined is not None:
+            measures["closed_pipelined"] = lambda: closed(pipelined)
+    if "generation" in args.measure:
+        measures["generation"] = generations
+    load_before = loadavg()
+    samples = {name: [] for name in measures}
+    for _ in range(args.repeats):
+        for name, fn in measures.items():
+            samples[name].append(timed(fn))
+    rates = {name: median_rate(s) for name, s in samples.items()}
+    result = backend.evaluate(thetas, keys)
+    row = {
+        "backend": "native",
+        "device": f"cpu: {cpu_name()} ({os.cpu_count()} cores)",
+        "batch": batch,
+        "threads": backend.batch.nthread,
+        "raw_steps_per_s": rates.get("raw"),
+        "replay_steps_per_s": rates.get("replay"),
+        "closed_loop_steps_per_s": rates.get("closed"),
+        "closed_loop_pipelined_steps_per_s": rates.get("closed_pipelined"),
+        "generation_samples_per_s": rates.get("generation"),
+        "replay_identical": replay_identical,
+        "alive_fraction": float(np.mean(result.length_steps) / env.episode_steps),
+        "compile_s": compile_s,
+    }
+    return _finish(row, config, samples, load_before)
+
+
+# ---------------------------------------------------------------------------------------------
+# MJX.
+
+
+def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    from hzd_mjx import es
+    from hzd_mjx.backends import common
+    from hzd_mjx.backends.mjx import MjxBackend
+
+    config = load_config(args, batch, args.episode_steps or 200)
+    env = config.env
+    backend = MjxBackend(config)
+    model, task = backend.mjx_model, backend.task
+    thetas = jnp.asarray(population(task.policy, batch, config.es.sigma))
+    keys = member_keys(batch)
+
+    def raw_fn(keys):
+        """The rollout's physics alone: same initial states, zero controls, every tick's substeps."""
+
+        def one(episode):
+            def tick(data, _):
+                return jax.lax.fori_loop(0, env.substeps, lambda _, d: mjx.step(model, d), data), None
+
+            data, _ = jax.lax.scan(tick, backend.initial_data(episode), None, length=env.num_ticks)
+            return data.qpos[2]
+
+        return jax.vmap(one)(common.batch_episodes(task, keys))
+
+    compile_s, memory = {}, {}
+
+    def compiled(name, fn, *example):
+        start = time.perf_counter()
+        executable = jax.jit(fn).lower(*example).compile()
+        compile_s[name] = time.perf_counter() - start
+        stats = executable.memory_analysis()
+        if stats is not None:
+            memory[name] = int(stats.temp_size_in_bytes + stats.argument_size_in_bytes + stats.output_size_in_bytes)
+        return executable
+
+    measures: dict[str, Callable[[], int]] = {}
+    all_steps = batch * env.num_ticks * env.substeps
+    if "raw" in args.measure:
+        raw_exe = compiled("raw", raw_fn, keys)
+        measures["raw"] = lambda: (jax.block_until_ready(raw_exe(keys)), all_steps)[1]
+    if "closed" in args.measure:
+        rollout_exe = compiled("closed", backend.rollout_fn, thetas, keys)
+        measures["closed"] = lambda: int(np.sum(np.asarray(rollout_exe(thetas, keys).length_steps)))
+
+    if "generation" in args.measure:
+        strategy, es_params = es.make_es(config.es, task.policy.num_params)
+
+        def evaluate_fn(keys_, population_):
+            result = backend.rollout_fn(population_, keys_)
+            return es.fitness_from_returns(result.total_return), {"steps": jnp.sum(result.length_steps)}
+
+        generation_fn = es.make_generation_fn(strategy, evaluate_fn)
+        es_state = strategy.init(thetas[0], es_params)
+        start = time.perf_counter()
+        jax.block_until_ready(generation_fn(jax.random.PRNGKey(99), es_state, es_params))
+        compile_s["generation"] = time.perf_counter() - start  # compile plus one run
+
+        def generations() -> int:
+            nonlocal es_state
+            steps = 0
+            for g in range(args.generations):
+                es_state, metrics = generation_fn(jax.random.PRNGKey(100 + g), es_state, es_params)
+                steps += int(metrics["eval"]["steps"])
+            return steps
+
+        measures["generation"] = generations
+
+    for fn in measures.values():  # warm-up run (first-call allocations)
+        fn()
+    load_before = loadavg()
+    samples = {name: [] for name in measures}
+    for _ in range(args.repeats):
+        for name, fn in measures.items():
+            samples[name].append(timed(fn))
+    rates = {name: median_rate(s) for name, s in samples.items()}
+    if "generation" in compile_s and "generation" in samples:
+        compile_s["generation"] -= statistics.median(seconds for _, seconds, _ in samples["generation"]) / args.generations
+    alive = None
+    if "closed" in samples:
+        alive = statistics.median(steps for steps, _, _ in samples["closed"]) / all_steps
+    device = jax.devices()[0]
+    row = {
+        "backend": "mjx",
+        "device": f"{device.platform}: {getattr(device, 'device_kind', '') or cpu_name()}"
+                  + (f" ({os.cpu_count()} cores)" if device.platform == "cpu" else ""),
+        "batch": batch,
+        "raw_steps_per_s": rates.get("raw"),
+        "closed_loop_steps_per_s": rates.get("closed"),
+        "mjx_steps_computed_per_s": rates["closed"] / alive if alive else None,
+        "generation_samples_per_s": rates.get("generation"),
+        "alive_fraction": alive,
+        "compile_s": sum(compile_s.values()),
+        "compile_s_each": compile_s,
+        "memory_bytes": memory,
+        "memory_bytes_per_env": {name: value // batch for name, value in memory.items()},
+        "solver_iterations": env.solver_iterations,
+        "ls_iterations": env.ls_iterations,
+    }
+    return _finish(row, config, samples, load_before)
+
+
+def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict:
+    raw, closed = row.get("raw_steps_per_s"), row.get("closed_loop_steps_per_s")
+    row["ratio"] = closed / raw if raw and closed else None
+    cpu = {name: median_cpu_us_per_step(s) for name, s in samples.items()}
+    if row["backend"] == "native":
+        replay = row.get("replay_steps_per_s")
+        row["ratio_replay"] = closed / replay if replay and closed else None
+        # The same ratio in CPU time (physics CPU over closed-loop CPU for the same steps): what a machine with
+        # idle cores would give, robust to other processes taking the CPU.
+        row["cpu_ratio_replay"] = cpu["replay"] / cpu["closed"] if "replay" in cpu and "closed" in cpu else None
+    env = config.env
+    row.update({
+        "model_variant": env.model_variant, "physics_dt_s": env.physics_dt_s, "control_dt_s": env.control_dt_s,
+        "episode_steps": env.episode_steps, "cpu_us_per_step": cpu,
+        "samples": {k: [[n, round(w, 4), round(c, 4)] for n, w, c in v] for k, v in samples.items()},
+        "loadavg": [load_before, loadavg()],
+    })
+    return row
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
+    return "-" if value is None else f"{value / scale:,.{digits}f}"
+
+
+def print_table(rows: list[dict]) -> None:
+    header = ("backend", "batch", "raw", "replay", "closed", "pipelined", "generation", "ratio", "ratio_replay", "compile s")
+    print(" | ".join(f"{h:>11}" for h in header))
+    for row in rows:
+        cells = (row["backend"], str(row["batch"]), _fmt(row.get("raw_steps_per_s")), _fmt(row.get("replay_steps_per_s")),
+                 _fmt(row.get("closed_loop_steps_per_s")), _fmt(row.get("closed_loop_pipelined_steps_per_s")),
+                 _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
+                 _fmt(row.get("ratio_replay"), digits=3), _fmt(row.get("compile_s"), digits=1))
+        print(" | ".join(f"{c:>11}" for c in cells), flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import jax
+
+    on_accelerator = jax.default_backend() != "cpu"
+    backends = ("native", "mjx") if args.backend == "all" else (args.backend,)
+    rows = []
+    for backend in backends:
+        if args.batch:
+            batches = args.batch
+        elif backend == "mjx":
+            batches = [1024, 4096, 16384] if on_accelerator else [64]
+        else:
+            batches = [64, 128, 256]
+        for batch in batches:
+            print(f"{backend} batch {batch} ...", file=sys.stderr, flush=True)
+            rows.append((bench_native if backend == "native" else bench_mjx)(args, batch))
+            print_table(rows[-1:])
+            if args.json:  # rewritten after every row, so a run cut short keeps what it measured
+                pathlib.Path(args.json).write_text(json.dumps(rows, indent=2))
+    print()
+    print_table(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""The NumPy export of the policy and the controller tick against the JAX version, on random inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hzd_mjx import config as config_lib
+from hzd_mjx import export
+from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import controller
+from hzd_mjx.types import RobotState
+
+TOL = dict(rtol=1e-5, atol=1e-5)
+
+
+def _config(**controller_fields) -> config_lib.Config:
+    base = config_lib.Config()
+    return dataclasses.replace(base, controller=dataclasses.replace(base.controller, **controller_fields))
+
+
+def _theta(policy, seed: int) -> np.ndarray:
+    """A policy away from its near-constant initialisation: init plus noise, so every output moves."""
+    key_init, key_noise = jax.random.split(jax.random.PRNGKey(seed))
+    theta = policy.init(key_init) + 0.3 * jax.random.normal(key_noise, (policy.num_params,))
+    return np.asarray(theta, np.float32)
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (f(a / 2) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def _robot(rng: np.random.Generator, time_s: float, foot_heights=None) -> RobotState:
+    heights = rng.uniform(0.0, 0.1, 2) if foot_heights is None else np.asarray(foot_heights)
+    feet = np.stack([rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.3, 0.3, 2)])
+    return RobotState(
+        time_s=np.float32(time_s),
+        pelvis_pos=rng.uniform([-1, -1, 0.8], [1, 1, 1.05]).astype(np.float32),
+        pelvis_quat=_quat(*rng.uniform(-0.4, 0.4, 3)).astype(np.float32),
+        pelvis_linvel=rng.uniform(-1.0, 1.0, 3).astype(np.float32),
+        pelvis_angvel=rng.uniform(-2.0, 2.0, 3).astype(np.float32),
+        joint_q=rng.uniform(-1.5, 1.5, 14).astype(np.float32),
+        joint_dq=rng.uniform(-5.0, 5.0, 14).astype(np.float32),
+        foot_pos=np.concatenate([feet, heights[:, None]], axis=1).astype(np.float32),
+        com_pos=rng.uniform(-1, 1, 3).astype(np.float32),
+    )
+
+
+def _as_jax(template, tree):
+    return jax.tree.map(lambda t, x: jnp.asarray(x, t.dtype), template, tree)
+
+
+def _assert_close(jax_tree, numpy_tree, what: str) -> None:
+    for path, (a, b) in zip(jax.tree_util.tree_flatten_with_path(jax_tree)[0],
+                            zip(jax.tree.leaves(jax_tree), jax.tree.leaves(numpy_tree))):
+        np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), **TOL,
+                                   err_msg=f"{what}{jax.tree_util.keystr(path[0])}")
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return policy_lib.make_policy(config_lib.Config().policy)
+
+
+def test_policy_matches_jax(policy):
+    rng = np.random.default_rng(0)
+    apply = jax.jit(policy.apply)
+    for seed in range(5):
+        theta = _theta(policy, seed)
+        mlp = export.make_mlp(policy, theta)
+        for _ in range(20):
+            obs = rng.uniform(-0.5, 0.5, policy.num_inputs).astype(np.float32)
+            outputs = mlp(obs.astype(np.float64))
+            np.testing.assert_allclose(outputs, np.asarray(apply(jnp.asarray(theta), jnp.asarray(obs))), **TOL)
+            assert outputs.shape == (policy.num_outputs,) and np.all((outputs > 0) & (outputs < 1))
+
+
+def test_init_state_matches_jax(policy):
+    config = config_lib.Config()
+    rng = np.random.default_rng(1)
+    robot, command = _robot(rng, 0.25), np.float32([0.4, -0.1])
+    numpy_state = export.make_controller(config, _theta(policy, 0)).init_state(robot, command)
+    _assert_close(controller.init_state(config.controller, robot, command), numpy_state, "state")
+
+
+def _random_state(template: controller.ControllerState, rng: np.random.Generator, time_s: float, elapsed: float):
+    """A controller state in the middle of some step: random sums, averages, offsets and parameters."""
+    uniform = lambda low, high, shape=(): rng.uniform(low, high, shape)  # noqa: E731
+    outputs = rng.uniform(0.0, 1.0, 45)
+    return template.replace(
+        stance=int(rng.integers(0, 2)), step_start_time_s=time_s - elapsed, step_start_q=uniform(-1.2, 1.2, 10),
+        step_count=int(rng.integers(0, 3)), velocity_sum=uniform(-20, 20, 2), error_sum=uniform(-20, 20, 2),
+        num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
+        mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
+        foot_offset=uniform(-0.2, 0.2, 2), params=export.make_controller(config_lib.Config(), np.zeros(5069)).decode(outputs),
+    )
+
+
+@pytest.mark.parametrize("touchdown_swap", [False, True])
+def test_tick_matches_jax_on_random_states(policy, touchdown_swap):
+    config = _config(touchdown_swap=touchdown_swap)
+    cfg, dt = config.controller, config.env.control_dt_s
+    tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
+    rng = np.random.default_rng(2 + touchdown_swap)
+    template = controller.init_state(cfg, _robot(rng, 0.0), jnp.zeros(2))
+    cases = 0
+    for seed in range(3):
+        theta = _theta(policy, seed)
+        numpy_controller = export.make_controller(config, theta)
+        while cases < 40 * (seed + 1):
+            time_s, elapsed = rng.uniform(0.4, 2.0), rng.uniform(0.0, 0.4)
+            heights = rng.uniform(0.0, 0.05, 2)
+            tau = elapsed / cfg.step_time_s
+            # Keep clear of the thresholds, where float32 and float64 may decide differently.
+            if (abs(tau - 0.5) < 1e-3 or abs(elapsed - (cfg.step_time_s - 0.5 * dt)) < 1e-4
+                    or np.any(np.abs(heights - cfg.touchdown_height_m) < 1e-4) or abs(elapsed - 0.5 * cfg.step_time_s) < 1e-4):
+                continue
+            robot = _robot(rng, time_s, heights)
+            state = _random_state(template, rng, time_s, elapsed)
+            command = rng.uniform([-0.5, -0.3], [1.0, 0.3]).astype(np.float32)
+            state_np, targets_np = numpy_controller.tick(state, robot, command)
+            state_jax, targets_jax = tick(jnp.asarray(theta), _as_jax(template, state), robot, jnp.asarray(command))
+            _assert_close(targets_jax, targets_np, "targets")
+            _assert_close(state_jax, state_np, "state")
+            cases += 1
+
+
+def test_tick_matches_jax_over_a_run_of_ticks(policy):
+    """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
+    A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
+    config = _config(step_time_s=0.3333)
+    cfg, dt = config.controller, config.env.control_dt_s
+    tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
+    theta = _theta(policy, 7)
+    numpy_controller = export.make_controller(config, theta)
+    rng = np.random.default_rng(5)
+    robot = _robot(rng, 0.0)
+    command = np.float32([0.6, 0.1])
+    state_jax = controller.init_state(cfg, robot, command)
+    state_np = numpy_controller.init_state(robot, command)
+    for k in range(1, 800):
+        robot = _robot(rng, k * dt)
+        state_np, targets_np = numpy_controller.tick(state_np, robot, command)
+        state_jax, targets_jax = tick(jnp.asarray(theta), state_jax, robot, jnp.asarray(command))
+        _assert_close(targets_jax, targets_np, f"tick {k} targets")
+        _assert_close(state_jax, state_np, f"tick {k} state")
+    assert int(state_np.step_count) == 2
+
+
+def test_tick_returns_numpy_and_python_numbers_only():
+    """No JAX array comes out of (or is needed by) a NumPy tick: 500 ticks from an all-zero policy."""
+    config = config_lib.Config()
+    numpy_controller = export.make_controller(config, np.zeros(5069, np.float32))
+    robot = RobotState(time_s=0.0, pelvis_pos=np.zeros(3), pelvis_quat=np.array([1.0, 0, 0, 0]), pelvis_linvel=np.zeros(3),
+                       pelvis_angvel=np.zeros(3), joint_q=np.zeros(14), joint_dq=np.zeros(14), foot_pos=np.zeros((2, 3)),
+                       com_pos=np.zeros(3))
+    state = numpy_controller.init_state(robot, [0.0, 0.0])
+    for k in range(500):
+        state, targets = numpy_controller.tick(state, robot.replace(time_s=k * config.env.control_dt_s), [0.3, 0.0])
+    for leaf in jax.tree.leaves((state, targets)):
+        assert isinstance(leaf, (np.ndarray, np.generic, float, int, bool)) and not isinstance(leaf, jax.Array)
+    assert np.all(np.isfinite(targets.q_des)) and state.step_count == 1
