@@ -338,8 +338,8 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
     device = jax.devices()[0]
     row = {
         "backend": "mjx",
-        "device": f"{device.platform}: {getattr(device, 'device_kind', '') or cpu_name()}"
-                  + (f" ({os.cpu_count()} cores)" if device.platform == "cpu" else ""),
+        "device": (f"cpu: {cpu_name()} ({os.cpu_count()} cores)" if device.platform == "cpu"
+                   else f"{device.platform}: {device.device_kind}"),
         "batch": batch,
         "raw_steps_per_s": rates.get("raw"),
         "closed_loop_steps_per_s": rates.get("closed"),

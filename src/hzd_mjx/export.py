@@ -40,6 +40,8 @@ _ROLE_INDEX = {symmetry.RIGHT: np.r_[_L:_L + 4, 0:4], symmetry.LEFT: np.r_[0:4, 
 _ROLE_SIGN = {symmetry.RIGHT: np.ones(8), symmetry.LEFT: np.r_[_FLIP, _FLIP]}
 # role_to_joints as a scatter: q[index] = sign * role, per stance side; the feet are set separately.
 _JOINT_INDEX = {symmetry.RIGHT: np.r_[_L:_L + 4, 0:4], symmetry.LEFT: np.r_[0:4, _L:_L + 4]}
+# swap_roles as a gather on role coordinates: [st, sw] -> [F sw, F st].
+_SWAP_INDEX, _SWAP_SIGN = np.r_[4:8, 0:4], np.r_[_FLIP, _FLIP]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -78,7 +80,7 @@ def make_mlp(policy: policy_lib.Policy, theta: np.ndarray) -> MLP:
 
 
 def _rpy(quat: np.ndarray) -> tuple[float, float, float]:
-    w, x, y, z = (float(v) for v in quat)
+    w, x, y, z = np.asarray(quat).tolist()
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -86,7 +88,7 @@ def _rpy(quat: np.ndarray) -> tuple[float, float, float]:
 
 
 def _rates(roll: float, pitch: float, angvel: np.ndarray) -> tuple[float, float, float]:
-    wx, wy, wz = (float(v) for v in angvel)
+    wx, wy, wz = np.asarray(angvel).tolist()
     cos_pitch = max(math.cos(pitch), 0.05)
     s = wy * math.sin(roll) + wz * math.cos(roll)
     return wx + s * math.sin(pitch) / cos_pitch, wy * math.cos(roll) - wz * math.sin(roll), s / cos_pitch
@@ -94,7 +96,7 @@ def _rates(roll: float, pitch: float, angvel: np.ndarray) -> tuple[float, float,
 
 def _heading_velocity(linvel: np.ndarray, yaw: float) -> tuple[float, float]:
     c, s = math.cos(yaw), math.sin(yaw)
-    vx, vy = float(linvel[0]), float(linvel[1])
+    vx, vy = np.asarray(linvel)[:2].tolist()
     return c * vx + s * vy, -s * vx + c * vy
 
 
@@ -191,9 +193,10 @@ class Controller:
             mid_captured = True
 
         # 4. Bezier targets, Eq. (2), in role coordinates; impact invariance for alpha[5].
-        start = _ROLE_SIGN[stance] * step_start_q[_ROLE_INDEX[stance]]
-        end = np.concatenate([_FLIP * start[4:8], _FLIP * start[0:4]])
-        alpha = np.concatenate([start[:, None], params.alpha_free, end[:, None]], axis=1)
+        alpha = np.empty((symmetry.NUM_ROLE, DEGREE + 1))
+        alpha[:, 0] = start = _ROLE_SIGN[stance] * step_start_q[_ROLE_INDEX[stance]]
+        alpha[:, 1:DEGREE] = params.alpha_free
+        alpha[:, DEGREE] = _SWAP_SIGN * start[_SWAP_INDEX]
         role_q = alpha @ _bernstein(DEGREE, tau)
         role_dq = (DEGREE * (alpha[:, 1:] - alpha[:, :-1])) @ _bernstein(DEGREE - 1, tau) / t_step
         # Eq. (8): swing ankle level; the stance ankle passive.

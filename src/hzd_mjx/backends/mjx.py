@@ -3,6 +3,12 @@
 One rollout = `lax.scan` over control ticks of [task tick -> `substeps` x `mjx.step`]; a population =
 `vmap(rollout)`; the caller jits it (alone, or fused with ES ask/tell into one generation program).
 Terminated rollouts are frozen (their state stops changing) and stop accumulating reward.
+
+Two things keep the controller's share of a tick small, neither changing a result: the policy's weights are
+split into their layers once per rollout and flattened again inside the tick, which XLA folds with the
+policy's own unravel (the dots read the weights in place instead of copying them out of the flat vector
+every tick; as in the native backend), and a terminated rollout freezes only the fields `mjx.step` reads
+as state (`STATE_FIELDS`), not every derived array of `mjx.Data`.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 import mujoco
 from mujoco import mjx
@@ -20,6 +27,11 @@ from mujoco import mjx
 from hzd_mjx.backends import common
 from hzd_mjx.config import Config
 from hzd_mjx.task import core, episode as episode_lib
+
+
+# The mjx.Data fields a step reads as state (the rest it recomputes from them): what a frozen rollout keeps.
+STATE_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "eq_active",
+                "mocap_pos", "mocap_quat", "userdata", "plugin_state", "history")
 
 
 @dataclasses.dataclass
@@ -58,6 +70,7 @@ class MjxBackend:
         pelvis = self.index.layout.pelvis_body
         data = self.initial_data(episode)
         carry = task.start(theta, episode, self._robot(data, jnp.asarray(0)))
+        layers = task.policy.unravel(theta)  # see the module docstring
 
         def physics_step(_, d):
             return mjx.step(model, d)
@@ -66,11 +79,13 @@ class MjxBackend:
             data, carry = state
             finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
             robot = self._robot(data, tick_index)
-            carry, servo, force = task.tick(theta, carry, robot, episode, finite)
+            carry, servo, force = task.tick(ravel_pytree(layers)[0], carry, robot, episode, finite)
             stepped = data.replace(ctrl=data.ctrl.at[servo_ids].set(servo),
                                    xfrc_applied=data.xfrc_applied.at[pelvis, :3].set(force))
             stepped = jax.lax.fori_loop(0, env.substeps, physics_step, stepped)
-            data = jax.tree.map(lambda new, old: jnp.where(carry.alive, new, old), stepped, data)
+            frozen = {name: jax.tree.map(lambda new, old: jnp.where(carry.alive, new, old), getattr(stepped, name),
+                                         getattr(data, name)) for name in STATE_FIELDS}
+            data = stepped.replace(**frozen)
             return (data, carry), (robot.pelvis_pos if record else None)
 
         (_, carry), pelvis_path = jax.lax.scan(tick, (data, carry), jnp.arange(num_ticks))
