@@ -10,7 +10,7 @@ Paths:
 Both run the same sequence of robot states (the standing pose with noise, the clock advancing one
 control tick per call, so the legs swap and the mid-step capture happens on schedule).
 
-The process is pinned to one core (--core) and XLA to one thread before JAX is imported. Per-call times
+The process is pinned to one core (--core), XLA to one thread and JAX to the CPU before JAX starts. Per-call times
 are measured one by one: median, 99th percentile and maximum, each the median over --repeats runs. The
 paper's claim is real time at 1 kHz on one CPU process: a control step well under 1000 us.
 """
@@ -137,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     core = pin_to_one_core(args.core)
     import jax
     import numpy as np
+
+    jax.config.update("jax_platforms", "cpu")  # the claim is about one CPU process, also on a GPU machine
 
     from hzd_mjx import config as config_lib
     from hzd_mjx import policy as policy_lib
