@@ -8,7 +8,7 @@ env:
   solver_iterations: 4
   ls_iterations: 8
 es:
-  population_size: 64
+  population_size: 256        # the native batch that measures best here (benchmarks/RESULTS.md)
   sigma: 0.03
   learning_rate: 0.02
 train:

@@ -112,3 +112,11 @@ def test_sampled_episodes_respect_ranges_and_keys():
     assert np.all(force <= 50.0 + 1e-4) and np.any(force > 1.0)
     again = episode_lib.sample_episode(keys[5], cfg)
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
+
+
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "gpu", "paper"])
+def test_every_preset_loads_and_validates(preset):
+    config = config_lib.load_config(preset)
+    config.check()
+    assert config.env.episode_steps % config.env.substeps == 0
+    assert config.es.population_size % 2 == 0
