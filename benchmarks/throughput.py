@@ -28,7 +28,6 @@ reported separately (`compile_s`) and never enter a rate.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import pathlib
@@ -143,7 +142,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     keys = member_keys(batch)
     episodes = backend._episodes(keys)
     initial_qpos = np.asarray(backend._initial_qpos(episodes), np.float64)
-    servo_ids, pelvis = backend.index.servo_ids, backend.index.layout.pelvis_body
+    pelvis = backend.index.layout.pelvis_body
 
     # One plain rollout compiles the jitted task and records what the physics was given at every tick.
     alive_log, ctrl_log, force_log = [], [], []

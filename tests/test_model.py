@@ -7,7 +7,7 @@ import pytest
 
 import mujoco
 
-from hzd_mjx.robot import cassie, names, params
+from hzd_mjx.robot import cassie, names
 
 
 @pytest.fixture(scope="module")

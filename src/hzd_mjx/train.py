@@ -14,7 +14,6 @@ RUN_DIR/tensorboard; checkpoints to RUN_DIR/gen_NNNNNN/; the resolved config to 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import pathlib
 import sys
 import time
@@ -80,14 +79,9 @@ def main(argv: list[str] | None = None) -> int:
 
             distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         config, run_dir = resolve_config(args)
-        import jax
-
         from hzd_mjx.backends import resolve_backend
-        from hzd_mjx.es import distributed
 
         backend = resolve_backend(config.train.backend)
-        devices = jax.local_device_count() if backend == "mjx" else 1
-        distributed.check_divisible(config.es.population_size, devices, jax.process_count())
         if run_dir.exists() and any(run_dir.glob("gen_*")) and not args.resume:
             raise config_lib.ConfigError(f"config: run directory {run_dir} already holds checkpoints; pass --resume to continue it "
                                          "or choose a new --run-dir")

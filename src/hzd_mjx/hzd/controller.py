@@ -207,7 +207,6 @@ def tick(
         rpy[1], rates[1], robot.joint_q[swing_leg + _CHAIN], robot.joint_dq[swing_leg + _CHAIN], cfg.ankle_offset_rad
     )
     stance_foot = symmetry.leg_motor_index(stance, symmetry.FOOT)
-    swing_foot = symmetry.leg_motor_index(swing, symmetry.FOOT)
     feet_q = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_q, q[stance_foot]]), jnp.stack([q[stance_foot], foot_q]))
     feet_dq = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_dq, 0.0]), jnp.stack([0.0, foot_dq]))
     q_des = symmetry.role_to_joints(role_q, stance, feet_q)
