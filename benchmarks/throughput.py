@@ -95,6 +95,16 @@ def timed(fn: Callable[[], int]) -> tuple[int, float, float]:
     return steps, time.perf_counter() - start, time.process_time() - start_cpu
 
 
+def measure_all(measures: dict[str, Callable[[], int]], repeats: int) -> tuple[float | None, dict, dict]:
+    """Runs every measure `repeats` times, interleaved: (load average before, samples, median rates)."""
+    load_before = loadavg()
+    samples = {name: [] for name in measures}
+    for _ in range(repeats):
+        for name, fn in measures.items():
+            samples[name].append(timed(fn))
+    return load_before, samples, {name: median_rate(s) for name, s in samples.items()}
+
+
 def median_rate(samples: list[tuple[int, float, float]]) -> float:
     return statistics.median(steps / seconds for steps, seconds, _ in samples)
 
@@ -221,12 +231,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
             measures["closed_pipelined"] = lambda: closed(pipelined)
     if "generation" in args.measure:
         measures["generation"] = generations
-    load_before = loadavg()
-    samples = {name: [] for name in measures}
-    for _ in range(args.repeats):
-        for name, fn in measures.items():
-            samples[name].append(timed(fn))
-    rates = {name: median_rate(s) for name, s in samples.items()}
+    load_before, samples, rates = measure_all(measures, args.repeats)
     result = backend.evaluate(thetas, keys)
     row = {
         "backend": "native",
@@ -323,12 +328,7 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
 
     for fn in measures.values():  # warm-up run (first-call allocations)
         fn()
-    load_before = loadavg()
-    samples = {name: [] for name in measures}
-    for _ in range(args.repeats):
-        for name, fn in measures.items():
-            samples[name].append(timed(fn))
-    rates = {name: median_rate(s) for name, s in samples.items()}
+    load_before, samples, rates = measure_all(measures, args.repeats)
     if "generation" in compile_s and "generation" in samples:
         compile_s["generation"] -= statistics.median(seconds for _, seconds, _ in samples["generation"]) / args.generations
     alive = None

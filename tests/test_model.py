@@ -77,29 +77,15 @@ def test_springs_and_loops_from_the_table(full_model):
     assert full_model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
 
 
-def _candidate_pairs(model):
-    """Geom pairs that contype/conaffinity let collide (excluding pairs within one body or parent-child)."""
-    pairs = []
-    for a in range(model.ngeom):
-        for b in range(a + 1, model.ngeom):
-            if not ((model.geom_contype[a] & model.geom_conaffinity[b]) or (model.geom_contype[b] & model.geom_conaffinity[a])):
-                continue
-            ba, bb = model.geom_bodyid[a], model.geom_bodyid[b]
-            if ba == bb or (0 not in (ba, bb) and (model.body_parentid[ba] == bb or model.body_parentid[bb] == ba)):
-                continue
-            pairs.append((a, b))
-    return pairs
-
-
 def test_collision_variants(full_model, feet_model):
     floor = names._id(feet_model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    feet_pairs = _candidate_pairs(feet_model)
+    feet_pairs = cassie.candidate_contact_pairs(feet_model)
     assert len(feet_pairs) == 2
     for a, b in feet_pairs:
         assert floor in (a, b)
         other = b if a == floor else a
         assert feet_model.body(feet_model.geom_bodyid[other]).name in names.FOOT_BODIES
-    full_pairs = _candidate_pairs(full_model)
+    full_pairs = cassie.candidate_contact_pairs(full_model)
     bodies = {full_model.body(full_model.geom_bodyid[g]).name for pair in full_pairs for g in pair}
     assert {"cassie-pelvis", "left-hip-pitch", "left-shin", "left-tarsus", "left-foot", "right-foot"} <= bodies
     leg_pairs = [p for p in full_pairs if floor not in p]
