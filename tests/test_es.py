@@ -89,6 +89,39 @@ def test_weight_decay_is_decoupled():
     np.testing.assert_allclose(state.mean, [2.0 + 0.1 - 0.1, -4.0 + 0.1 + 0.2], rtol=1e-5)
 
 
+def test_noise_scale_multiplies_sigma_per_parameter():
+    # ask: member offsets of parameter j are sigma * scale_j * eps_j for the same eps as without a scale.
+    # tell: g_j = (1 / (N sigma_j)) sum_i w_i eps_ij with sigma_j = sigma * scale_j; N = 2, the + member
+    # fitter, so g = -eps / (2 sigma_j) (the worked step above, per coordinate).
+    scale = jnp.array([1.0, 10.0, 0.5])
+    strategy, plain = es.make_es(ESConfig(population_size=2, sigma=0.2, learning_rate=0.1), 3)
+    _, scaled = es.make_es(ESConfig(population_size=2, sigma=0.2, learning_rate=0.1), 3, noise_scale=scale)
+    state = strategy.init(jnp.zeros(3), plain)
+    base, _ = strategy.ask(jax.random.key(3), state, plain)
+    wide, _ = strategy.ask(jax.random.key(3), state, scaled)
+    np.testing.assert_allclose(wide, base * scale, rtol=1e-6)
+    _, metrics = strategy.tell(wide, jnp.array([1.0, 0.0]), strategy.init(jnp.zeros(3), scaled), scaled)
+    eps = np.asarray(base[0]) / 0.2
+    np.testing.assert_allclose(metrics["grad_norm"], np.linalg.norm(eps / (2 * 0.2 * np.asarray(scale))), rtol=1e-5)
+    with pytest.raises(ValueError, match="noise_scale must have shape"):
+        es.make_es(ESConfig(population_size=2), 3, noise_scale=jnp.ones(4))
+
+
+def test_policy_noise_scale_marks_the_final_biases():
+    from hzd_mjx.config import PolicyConfig
+    from hzd_mjx.policy import make_policy
+
+    policy = make_policy(PolicyConfig())
+    tree = policy.unravel(jnp.asarray(policy.noise_scale(7.0)))
+    last = f"Dense_{len(PolicyConfig().hidden_sizes)}"
+    for layer, values in tree["params"].items():
+        expected_bias = 7.0 if layer == last else 1.0
+        np.testing.assert_array_equal(values["bias"], expected_bias)
+        np.testing.assert_array_equal(values["kernel"], 1.0)
+    with pytest.raises(ConfigError, match="es.output_bias_sigma_scale"):
+        ESConfig(output_bias_sigma_scale=0.0).check()
+
+
 def test_ask_is_antithetic_and_sigma_lr_decay_to_minimum():
     strategy, params = make(population_size=6, num_params=4, sigma=0.5, sigma_decay=0.5, sigma_min=0.1, learning_rate=0.2, learning_rate_decay=0.5, learning_rate_min=0.04)
     state = strategy.init(jnp.arange(4.0), params)

@@ -230,6 +230,10 @@ class ESConfig:
     learning_rate_min: float = 0.0
     weight_decay: float = 0.005
     episodes_per_member: int = 1
+    # sigma times this on the policy's final-layer biases: they set the controller's outputs directly
+    # (at the start the hidden activations are near zero), so a larger noise there explores the
+    # controller's bounds without shaking every weight.
+    output_bias_sigma_scale: float = 1.0
 
     def check(self, prefix: str = "es") -> None:
         _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size", f"must be an even number >= 2, got {self.population_size}")
@@ -241,6 +245,7 @@ class ESConfig:
         _check(self.learning_rate_min >= 0, f"{prefix}.learning_rate_min", "must be >= 0")
         _check(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
         _check(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
+        _check(self.output_bias_sigma_scale > 0, f"{prefix}.output_bias_sigma_scale", "must be > 0")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -90,6 +90,14 @@ class Policy:
         flat, _ = ravel_pytree(self.module.init(key, jnp.zeros((self.num_inputs,), jnp.float32)))
         return flat
 
+    def noise_scale(self, output_bias_scale: float) -> np.ndarray:
+        """(num_params,) float32: 1 for every parameter, output_bias_scale for the final layer's biases
+        (the ES noise multiplier of `ESConfig.output_bias_sigma_scale`)."""
+        tree = jax.tree.map(np.ones_like, self.unravel(np.zeros(self.num_params, np.float32)))
+        last = f"Dense_{len(self.cfg.hidden_sizes)}"
+        tree["params"][last]["bias"] = np.full_like(tree["params"][last]["bias"], output_bias_scale)
+        return np.asarray(ravel_pytree(tree)[0], np.float32)
+
     def apply(self, theta: jax.Array, obs: jax.Array) -> jax.Array:
         """theta (num_params,), normalised inputs obs (12,) -> outputs (45,) in (0, 1)."""
         if theta.shape != (self.num_params,):

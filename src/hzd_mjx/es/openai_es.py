@@ -34,6 +34,7 @@ class ESParams:
     learning_rate_decay: jax.Array  # () learning_rate *= decay after every generation
     learning_rate_min: jax.Array  # () floor of the decayed learning rate
     weight_decay: jax.Array  # () decoupled (AdamW) weight decay, per unit learning rate
+    noise_scale: jax.Array  # (P,) or () per-parameter multiplier of sigma (1 everywhere by default)
 
 
 @struct.dataclass
@@ -86,10 +87,9 @@ class OpenAIES:
 
     def ask(self, key: jax.Array, state: ESState, params: ESParams) -> tuple[jax.Array, ESState]:
         """Samples the antithetic population (N, P) around state.mean; the state is returned unchanged."""
-        del params
         eps = jax.random.normal(key, (self.population_size // 2, self.num_params), jnp.float32)
         eps = jnp.concatenate([eps, -eps], axis=0)
-        return state.mean + state.sigma * eps, state
+        return state.mean + (state.sigma * params.noise_scale) * eps, state
 
     def tell(self, population: jax.Array, fitness: jax.Array, state: ESState, params: ESParams) -> tuple[ESState, dict[str, jax.Array]]:
         """One AdamW step on the ES gradient estimate, then sigma and learning-rate decay.
@@ -104,9 +104,10 @@ class OpenAIES:
         if fitness.shape != (n,):
             raise ValueError(f"OpenAIES.tell: expected fitness of shape ({n},), got {fitness.shape}")
         fitness = jnp.asarray(fitness, jnp.float32)
-        eps = (population - state.mean) / state.sigma
-        # Salimans et al. (2017): g = (1 / (N sigma)) sum_i w_i eps_i, here of the loss -fitness.
-        grad = shaping.loss_weights(fitness) @ eps / (n * state.sigma)
+        sigma = state.sigma * params.noise_scale  # () or (P,): each parameter's noise std
+        eps = (population - state.mean) / sigma
+        # Salimans et al. (2017): g_j = (1 / (N sigma_j)) sum_i w_i eps_ij, here of the loss -fitness.
+        grad = shaping.loss_weights(fitness) @ eps / (n * sigma)
         optimizer = self.optimizer(state.learning_rate, params.weight_decay)
         updates, opt_state = optimizer.update(grad, state.opt_state, state.mean)
         mean = optax.apply_updates(state.mean, updates)
@@ -144,8 +145,9 @@ class OpenAIES:
         return new_state, metrics
 
 
-def make_params(cfg: ESConfig) -> ESParams:
-    """The traced hyperparameters of an ESConfig."""
+def make_params(cfg: ESConfig, noise_scale: jax.Array | None = None) -> ESParams:
+    """The traced hyperparameters of an ESConfig; noise_scale (P,) multiplies sigma per parameter
+    (e.g. `policy.noise_scale`), None for 1 everywhere."""
     f32 = lambda value: jnp.asarray(value, jnp.float32)  # noqa: E731
     return ESParams(
         sigma_init=f32(cfg.sigma),
@@ -155,10 +157,16 @@ def make_params(cfg: ESConfig) -> ESParams:
         learning_rate_decay=f32(cfg.learning_rate_decay),
         learning_rate_min=f32(cfg.learning_rate_min),
         weight_decay=f32(cfg.weight_decay),
+        noise_scale=f32(1.0 if noise_scale is None else noise_scale),
     )
 
 
-def make_es(cfg: ESConfig, num_params: int) -> tuple[OpenAIES, ESParams]:
-    """An OpenAI-ES over a flat (num_params,) vector, configured by `cfg` (validated first)."""
+def make_es(cfg: ESConfig, num_params: int, noise_scale: jax.Array | None = None) -> tuple[OpenAIES, ESParams]:
+    """An OpenAI-ES over a flat (num_params,) vector, configured by `cfg` (validated first).
+
+    noise_scale: optional (num_params,) per-parameter multiplier of sigma.
+    """
     cfg.check()
-    return OpenAIES(num_params=num_params, population_size=cfg.population_size), make_params(cfg)
+    if noise_scale is not None and jnp.shape(noise_scale) != (num_params,):
+        raise ValueError(f"make_es: noise_scale must have shape ({num_params},), got {jnp.shape(noise_scale)}")
+    return OpenAIES(num_params=num_params, population_size=cfg.population_size), make_params(cfg, noise_scale)
