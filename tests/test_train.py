@@ -123,3 +123,17 @@ def test_mjx_backend_trains_with_one_fused_program_per_generation(tmp_path):
     assert metadata["generation"] == 2 and metadata["backend"] == "mjx"
     key_init, _ = jax.random.split(jax.random.PRNGKey(config.train.seed))
     assert not np.allclose(mean, np.asarray(trainer.policy.init(key_init)))  # the mean moved
+
+
+def test_training_curve_cli(tmp_path, capsys):
+    from hzd_mjx import curve
+
+    run_dir = tmp_path / "run"
+    assert main(["--config", "smoke", "--run-dir", str(run_dir), "--no-progress", *TINY, "train.num_generations=2"]) == 0
+    assert curve.main([str(run_dir)]) == 0
+    png = run_dir / "training_curve.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert "2 generations" in capsys.readouterr().out
+    (tmp_path / "empty").mkdir()
+    assert curve.main([str(tmp_path / "empty")]) == 2
+    assert "metrics.jsonl: no metrics records" in capsys.readouterr().err

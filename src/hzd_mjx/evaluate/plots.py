@@ -135,3 +135,34 @@ def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Pat
     ax.set_title(f"Floquet multipliers, max |lambda| = {result.max_abs:.3f}")
     ax.grid(alpha=0.3)
     return _save(figure, path)
+
+
+def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | None = None,
+                  title: str = "") -> pathlib.Path:
+    """The training curve of a run (`trainer.read_metrics`): the population's mean and best episode
+    return and its mean episode length per generation (in s when physics_dt_s is given), against
+    generations and cumulative samples."""
+    if not records:
+        raise ValueError("plot_training: the run has no metrics records")
+    generation = np.array([r["generation"] for r in records])
+    samples = np.cumsum([r.get("samples", 0.0) for r in records]) / 1e6
+    figure, axes = _figure(1, 2, 10.0, 3.6)
+    ax = axes[0, 0]
+    ax.plot(generation, [r["mean_return"] for r in records], color="tab:blue", label="mean return")
+    ax.plot(generation, [r["max_return"] for r in records], color="tab:blue", alpha=0.4, lw=0.8, label="best member")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("episode return")
+    ax.legend(loc="upper left", fontsize=8)
+    secondary = ax.secondary_xaxis("top", functions=(
+        lambda g: np.interp(g, generation, samples), lambda s: np.interp(s, samples, generation)))
+    secondary.set_xlabel("samples (millions)")
+    ax = axes[0, 1]
+    length = np.array([r["mean_length_steps"] for r in records], float)
+    ax.plot(generation, length * physics_dt_s if physics_dt_s else length, color="tab:green")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("mean episode length (s)" if physics_dt_s else "mean episode length (physics steps)")
+    for ax in axes[0]:
+        ax.grid(alpha=0.3)
+    if title:
+        figure.suptitle(title)
+    return _save(figure, path)
