@@ -1,0 +1,27 @@
+# The preset that trains the shipped walking policy (checkpoints/cassie_walk) on a CPU: the `cpu` preset's
+# rates and episodes with a wider noise on the policy's output biases and the controller bounds that the
+# earlier stages of training ran into (checkpoints/cassie_walk/TRAINING.md has every stage's command).
+# Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model whatever this says.
+env:
+  physics_dt_s: 0.001
+  control_dt_s: 0.002
+  episode_steps: 5000
+  solver_iterations: 4
+  ls_iterations: 8
+controller:
+  # Role order: stance hip roll, yaw, pitch, knee, swing hip roll, yaw, pitch, knee (rad).
+  alpha_bounds_rad: [[-0.15, 0.15], [-0.15, 0.15], [-0.6, 1.0], [-1.3, -0.66],
+                     [-0.15, 0.38], [-0.2, 0.15], [0.2, 1.38], [-2.7, -1.2]]
+  kd_bounds: [[2, 20], [2, 100], [2, 50], [2, 100], [0.5, 8]]
+  kfp_bounds: [[0, 0.5], [0, 1.0], [0, 0.5], [0, 0.6]]
+  kt_bounds: [[0, 2000], [0, 200], [0, 2000], [0, 200]]
+es:
+  population_size: 128
+  sigma: 0.03
+  output_bias_sigma_scale: 10.0
+  learning_rate: 0.01
+train:
+  backend: native
+  num_generations: 2000
+  checkpoint_every: 10
+  keep_checkpoints: 50
