@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -114,7 +115,14 @@ def test_sampled_episodes_respect_ranges_and_keys():
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
 
 
-@pytest.mark.parametrize("preset", ["smoke", "cpu", "gpu", "paper"])
+PRESETS = sorted(path.stem for path in (pathlib.Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+
+
+def test_the_documented_presets_exist():
+    assert {"smoke", "cpu", "gpu", "paper", "walk"} <= set(PRESETS)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
 def test_every_preset_loads_and_validates(preset):
     config = config_lib.load_config(preset)
     config.check()
