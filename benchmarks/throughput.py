@@ -196,7 +196,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     replay()
     replay_identical = bool(np.array_equal(backend._qpos, final_qpos))
 
-    strategy, es_params = es.make_es(config.es, backend.task.policy.num_params)
+    strategy, es_params = es.make_policy_es(config.es, backend.task.policy)
     es_state = strategy.init(jnp.asarray(thetas[0]), es_params)
     generation_steps = [0]
 
@@ -304,7 +304,7 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
         measures["closed"] = lambda: int(np.sum(np.asarray(rollout_exe(thetas, keys).length_steps)))
 
     if "generation" in args.measure:
-        strategy, es_params = es.make_es(config.es, task.policy.num_params)
+        strategy, es_params = es.make_policy_es(config.es, task.policy)
 
         def evaluate_fn(keys_, population_):
             result = backend.rollout_fn(population_, keys_)

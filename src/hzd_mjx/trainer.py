@@ -72,8 +72,7 @@ class Trainer:
         local_members = config.es.population_size // num_processes
         self.backend = make_backend(config, self.backend_name, num_envs=local_members * config.es.episodes_per_member)
         self.policy = self.backend.task.policy
-        self.strategy, self.es_params = es.make_es(config.es, self.policy.num_params,
-                                                   self.policy.noise_scale(config.es.output_bias_sigma_scale))
+        self.strategy, self.es_params = es.make_policy_es(config.es, self.policy)
         self.generation_fn = self._make_generation_fn()
         self.manager = checkpoint_lib.CheckpointManager(self.run_dir, keep=config.train.keep_checkpoints)
 

@@ -18,7 +18,7 @@ from hzd_mjx.es.generation import (
     make_split_generation_fn,
     member_keys,
 )
-from hzd_mjx.es.openai_es import ESParams, ESState, OpenAIES, make_es, make_params
+from hzd_mjx.es.openai_es import ESParams, ESState, OpenAIES, make_es, make_params, make_policy_es
 from hzd_mjx.es.shaping import centered_ranks, fitness_from_returns, loss_weights
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "make_generation_fn",
     "make_multi_generation_fn",
     "make_params",
+    "make_policy_es",
     "make_split_generation_fn",
     "member_keys",
     "shaping",

@@ -170,3 +170,9 @@ def make_es(cfg: ESConfig, num_params: int, noise_scale: jax.Array | None = None
     if noise_scale is not None and jnp.shape(noise_scale) != (num_params,):
         raise ValueError(f"make_es: noise_scale must have shape ({num_params},), got {jnp.shape(noise_scale)}")
     return OpenAIES(num_params=num_params, population_size=cfg.population_size), make_params(cfg, noise_scale)
+
+
+def make_policy_es(cfg: ESConfig, policy) -> tuple[OpenAIES, ESParams]:
+    """`make_es` over a policy's flat parameters (`policy.num_params`), with the per-parameter noise scale
+    that `cfg.output_bias_sigma_scale` asks of it (`policy.noise_scale`)."""
+    return make_es(cfg, policy.num_params, policy.noise_scale(cfg.output_bias_sigma_scale))
