@@ -1,6 +1,7 @@
 """The controller: frames, regulators' signs (checked with MuJoCo), phase and leg swaps, impact
 invariance, jit/vmap smoke test, and a short closed-loop run in native MuJoCo."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -230,9 +231,11 @@ def tick_fns(policy):
         alpha_bounds_rad=((0.0, 0.0), (0.0, 0.0), (0.5, 0.5), (-1.2, -1.2), (0.1, 0.1), (0.0, 0.0), (0.7, 0.7), (-1.5, -1.5)),
     )
     touchdown = ControllerConfig(touchdown_swap=True)
+    nominal = dataclasses.replace(fixed_kfp, step_end_posture="nominal")
     return {
         name: (cfg, jax.jit(controller.make_tick_fn(cfg, policy, DT)))
-        for name, cfg in (("default", ControllerConfig()), ("fixed_kfp", fixed_kfp), ("touchdown", touchdown))
+        for name, cfg in (("default", ControllerConfig()), ("fixed_kfp", fixed_kfp), ("touchdown", touchdown),
+                          ("nominal", nominal))
     }
 
 
@@ -276,6 +279,43 @@ def test_phase_swaps_start_posture_and_impact_invariance(tick_fns, theta):
             assert tau == pytest.approx((t - (swaps[-1] if swaps else 0.0)) / 0.35, abs=1e-4)
         previous = state
     np.testing.assert_allclose(swaps, [0.35, 0.70, 1.05], atol=0.5 * DT)
+
+
+def test_nominal_step_end_posture_carries_targets_not_measurements(tick_fns, theta):
+    """step_end_posture = nominal: each step ends in the previous step's desired end posture with the legs'
+    roles swapped, whatever the joints measured at the swap, so only the foot-placement offsets accumulate:
+    the knees end every step where they began the first, the swing hip pitch gathers the pitch offsets."""
+    cfg, tick = tick_fns["nominal"]
+    q0 = _joint_trajectory(0.0)
+    state = controller.init_state(cfg, synthetic_robot(0.0, q0), jnp.zeros(2))
+    first_end = symmetry.role_to_joints(controller.bezier_coefficients(state)[:, 5], state.stance, jnp.zeros(2))
+    previous, offsets = state, []
+    command = jnp.array([0.3, -0.1])
+    for i in range(1, 1101):
+        t = i * DT
+        robot = synthetic_robot(t, _joint_trajectory(t)).replace(pelvis_linvel=jnp.array([0.1 * np.sin(t), 0.05, 0.0]))
+        state, _ = tick(theta, state, robot, command)
+        if int(state.step_count) != int(previous.step_count):
+            expected = np.asarray(controller.end_posture(previous))
+            np.testing.assert_allclose(state.step_mirror_q, expected, atol=1e-6)
+            # The measured posture differs (the synthetic joints move freely), and alpha[0] follows it.
+            np.testing.assert_allclose(state.step_start_q, _joint_trajectory(t)[MOTORS], atol=1e-6)
+            assert np.max(np.abs(np.asarray(state.step_mirror_q) - np.asarray(state.step_start_q))) > 0.01
+            offsets.append(np.asarray(previous.foot_offset))
+            alpha = controller.bezier_coefficients(state)
+            np.testing.assert_allclose(alpha[:, 5], symmetry.swap_roles(symmetry.joints_to_role(state.step_mirror_q, state.stance)),
+                                       atol=1e-6)
+            # Knees: the end posture of the first step, forever (no offsets act on them).
+            knees = [symmetry.leg_motor_index(side, symmetry.KNEE) for side in (symmetry.LEFT, symmetry.RIGHT)]
+            end = symmetry.role_to_joints(alpha[:, 5], state.stance, jnp.zeros(2))
+            np.testing.assert_allclose(np.sort(np.asarray(end)[knees]), np.sort(np.asarray(first_end)[knees]), atol=1e-5)
+            # Role coordinates: the swing hip pitch's end gathers every pitch offset so far.
+            start_role = symmetry.joints_to_role(jnp.asarray(q0[MOTORS]), symmetry.RIGHT)
+            total = sum(o[0] for o in offsets)
+            np.testing.assert_allclose(float(alpha[6, 5]), float(start_role[2]) + total, atol=1e-5)
+            assert abs(offsets[-1][0]) > 1e-3
+        previous = state
+    assert len(offsets) == 3
 
 
 def test_last_tick_of_a_step_aims_at_the_end_posture(tick_fns, theta):

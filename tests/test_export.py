@@ -94,6 +94,7 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
     outputs = rng.uniform(0.0, 1.0, 45)
     return template.replace(
         stance=int(rng.integers(0, 2)), step_start_time_s=time_s - elapsed, step_start_q=uniform(-1.2, 1.2, 10),
+        step_mirror_q=uniform(-1.2, 1.2, 10),
         step_count=int(rng.integers(0, 3)), velocity_sum=uniform(-20, 20, 2), error_sum=uniform(-20, 20, 2),
         num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
         mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
@@ -101,9 +102,9 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
     )
 
 
-@pytest.mark.parametrize("touchdown_swap", [False, True])
-def test_tick_matches_jax_on_random_states(policy, touchdown_swap):
-    config = _config(touchdown_swap=touchdown_swap)
+@pytest.mark.parametrize("touchdown_swap, step_end_posture", [(False, "measured"), (True, "measured"), (False, "nominal")])
+def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_posture):
+    config = _config(touchdown_swap=touchdown_swap, step_end_posture=step_end_posture)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     rng = np.random.default_rng(2 + touchdown_swap)
@@ -130,10 +131,11 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap):
             cases += 1
 
 
-def test_tick_matches_jax_over_a_run_of_ticks(policy):
+@pytest.mark.parametrize("step_end_posture", ["measured", "nominal"])
+def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture):
     """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
     A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
-    config = _config(step_time_s=0.3333)
+    config = _config(step_time_s=0.3333, step_end_posture=step_end_posture)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     theta = _theta(policy, 7)

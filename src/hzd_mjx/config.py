@@ -123,6 +123,9 @@ class RewardConfig:
         return {name: getattr(self, name) for name in self.TERMS}
 
 
+STEP_END_POSTURES = ("measured", "nominal")
+
+
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     """The HZD-inspired controller (Sections II-B, III) and the bounds of the policy's 45 outputs.
@@ -136,6 +139,10 @@ class ControllerConfig:
     step_time_s: float = 0.35  # t_step in Eq. (3)
     touchdown_swap: bool = False  # swap legs at swing-foot touchdown (after tau > 0.5) instead of tau = 1
     touchdown_height_m: float = 0.02  # swing foot-blade point below this height = touchdown
+    # What alpha[5] (impact invariance) mirrors: "measured", the posture measured at the step's start
+    # (= alpha[0]); "nominal", the previous step's desired end posture (its alpha[5] plus the foot-placement
+    # offsets), so that tracking errors at touchdown do not carry into the next steps' end postures.
+    step_end_posture: str = "measured"
     # Joint-side PD stiffness, fixed (the policy sets the damping). N m / rad.
     kp: tuple[float, ...] = (400.0, 400.0, 400.0, 400.0, 100.0)
     # Eq. (10): bounds of the free Bezier coefficients alpha[1..4], rad, role order (see above).
@@ -167,6 +174,8 @@ class ControllerConfig:
         _check(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
         _check(isinstance(self.touchdown_swap, bool), f"{prefix}.touchdown_swap", f"expected true/false, got {self.touchdown_swap!r}")
         _check(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
+        _check(self.step_end_posture in STEP_END_POSTURES, f"{prefix}.step_end_posture",
+               f"expected one of {', '.join(STEP_END_POSTURES)}, got {self.step_end_posture!r}")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):

@@ -137,11 +137,31 @@ class Controller:
         command = np.asarray(command, np.float64)
         return ControllerState(
             stance=symmetry.RIGHT, step_start_time_s=float(robot.time_s),
-            step_start_q=np.asarray(robot.joint_q, np.float64)[_MOTORS], step_count=0,
+            step_start_q=np.asarray(robot.joint_q, np.float64)[_MOTORS],
+            step_mirror_q=np.asarray(robot.joint_q, np.float64)[_MOTORS], step_count=0,
             velocity_sum=np.zeros(2), error_sum=np.zeros(2), num_samples=0.0,
             avg_velocity=velocity, avg_error=velocity - command, mid_velocity=velocity, mid_velocity_prev=velocity,
             mid_captured=False, foot_offset=np.zeros(2), params=self.decode(np.full(NUM_OUTPUTS, 0.5)),
         )
+
+    @staticmethod
+    def _alpha(stance: int, start_q: np.ndarray, mirror_q: np.ndarray, alpha_free: np.ndarray) -> np.ndarray:
+        """`hzd.controller.bezier_coefficients`: (8, 6) in role coordinates."""
+        alpha = np.empty((symmetry.NUM_ROLE, DEGREE + 1))
+        alpha[:, 0] = _ROLE_SIGN[stance] * start_q[_ROLE_INDEX[stance]]
+        alpha[:, 1:DEGREE] = alpha_free
+        alpha[:, DEGREE] = _SWAP_SIGN * (_ROLE_SIGN[stance] * mirror_q[_ROLE_INDEX[stance]])[_SWAP_INDEX]
+        return alpha
+
+    def _end_posture(self, stance: int, start_q: np.ndarray, mirror_q: np.ndarray, alpha_free: np.ndarray,
+                     foot_offset: np.ndarray) -> np.ndarray:
+        """`hzd.controller.end_posture`: the step's desired end posture (10,), feet 0."""
+        end = np.zeros(10)
+        end[_JOINT_INDEX[stance]] = _ROLE_SIGN[stance] * self._alpha(stance, start_q, mirror_q, alpha_free)[:, DEGREE]
+        swing = 1 - stance
+        end[swing * _L + symmetry.HIP_PITCH] += foot_offset[0]
+        end[swing * _L + symmetry.HIP_ROLL] += foot_offset[1]
+        return end
 
     def tick(self, state: ControllerState, robot: RobotState, command) -> tuple[ControllerState, PDTargets]:
         """`hzd.controller.tick`: advances the controller to robot.time_s; returns the PD targets (float64)."""
@@ -157,6 +177,7 @@ class Controller:
 
         # 1. Swap legs when the step is over.
         stance, step_start_time_s, step_start_q = int(state.stance), float(state.step_start_time_s), state.step_start_q
+        step_mirror_q = state.step_mirror_q
         step_count, num_samples = int(state.step_count), float(state.num_samples)
         velocity_sum, error_sum = state.velocity_sum, state.error_sum
         avg_velocity, avg_error, mid_captured = state.avg_velocity, state.avg_error, bool(state.mid_captured)
@@ -165,6 +186,11 @@ class Controller:
         if elapsed >= t_step - 0.5 * dt or (cfg.touchdown_swap and touchdown):
             if num_samples > 0:
                 avg_velocity, avg_error = velocity_sum / num_samples, error_sum / num_samples
+            if cfg.step_end_posture == "nominal":
+                step_mirror_q = self._end_posture(stance, step_start_q, step_mirror_q, state.params.alpha_free,
+                                                  state.foot_offset if mid_captured else np.zeros(2))
+            else:
+                step_mirror_q = q
             stance, step_start_time_s, step_start_q = 1 - stance, time_s, q
             step_count, num_samples, mid_captured = step_count + 1, 0.0, False
             velocity_sum, error_sum = np.zeros(2), np.zeros(2)
@@ -193,10 +219,7 @@ class Controller:
             mid_captured = True
 
         # 4. Bezier targets, Eq. (2), in role coordinates; impact invariance for alpha[5].
-        alpha = np.empty((symmetry.NUM_ROLE, DEGREE + 1))
-        alpha[:, 0] = start = _ROLE_SIGN[stance] * step_start_q[_ROLE_INDEX[stance]]
-        alpha[:, 1:DEGREE] = params.alpha_free
-        alpha[:, DEGREE] = _SWAP_SIGN * start[_SWAP_INDEX]
+        alpha = self._alpha(stance, step_start_q, step_mirror_q, params.alpha_free)
         role_q = alpha @ _bernstein(DEGREE, tau)
         role_dq = (DEGREE * (alpha[:, 1:] - alpha[:, :-1])) @ _bernstein(DEGREE - 1, tau) / t_step
         # Eq. (8): swing ankle level; the stance ankle passive.
@@ -229,7 +252,8 @@ class Controller:
         kd = np.concatenate([params.kd, params.kd])
         kp[stance_foot] = kd[stance_foot] = 0.0
         new_state = ControllerState(
-            stance=stance, step_start_time_s=step_start_time_s, step_start_q=step_start_q, step_count=step_count,
+            stance=stance, step_start_time_s=step_start_time_s, step_start_q=step_start_q, step_mirror_q=step_mirror_q,
+            step_count=step_count,
             velocity_sum=velocity_sum, error_sum=error_sum, num_samples=num_samples, avg_velocity=avg_velocity,
             avg_error=avg_error, mid_velocity=mid_velocity, mid_velocity_prev=mid_velocity_prev,
             mid_captured=mid_captured, foot_offset=foot_offset, params=params,

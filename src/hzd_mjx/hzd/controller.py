@@ -17,6 +17,12 @@ step. In role coordinates a swap maps [stance, swing] to [F swing, F stance] (F 
 yaw, `symmetry.swap_roles`), so alpha_st[5] = F alpha_sw[0] and alpha_sw[5] = F alpha_st[0]: for hip
 pitch and knee the swing leg ends where the stance leg began and vice versa; hip roll and yaw end at
 the mirrored values. The feet have no Bezier curves (Eq. 8 and a passive stance ankle).
+Which "began with" is `cfg.step_end_posture`: "measured", the joints measured at the step's start (=
+alpha[0]); "nominal", the previous step's desired end posture (its alpha[5] plus the foot-placement
+offsets). With "measured" a tracking error at touchdown (a loaded knee bent further than its target)
+becomes the next steps' end postures, and such errors add up over the steps; with "nominal" only the
+foot-placement offsets carry from step to step (so the swing hip pitch and roll integrate them), and
+alpha[0] still starts every step where the joints are.
 
 Mid-step velocities: v[k] is taken once per step, when tau first reaches 0.5; v[k-1] is rolled at that
 moment (not at the swap), which is equivalent. In the first step there is no v[k-1] and v[k] stands
@@ -55,6 +61,7 @@ class ControllerState:
     stance: jax.Array  # () int32, stance side: symmetry.LEFT (0) or symmetry.RIGHT (1)
     step_start_time_s: jax.Array  # () s, t^- of Eq. (3)
     step_start_q: jax.Array  # (10,) rad, motor joints at the start of the step: alpha[0], Eq. (12)
+    step_mirror_q: jax.Array  # (10,) rad, the posture whose role swap ends the step (alpha[5]; module docstring)
     step_count: jax.Array  # () int32, leg swaps so far
     velocity_sum: jax.Array  # (2,) m/s, sum of heading-frame (vx, vy) over this step's ticks
     error_sum: jax.Array  # (2,) m/s, sum of (v - command) over this step's ticks
@@ -92,6 +99,7 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
         stance=jnp.asarray(symmetry.RIGHT, jnp.int32),
         step_start_time_s=jnp.asarray(robot.time_s, v.dtype),
         step_start_q=q,
+        step_mirror_q=q,
         step_count=jnp.asarray(0, jnp.int32),
         velocity_sum=zeros2,
         error_sum=zeros2,
@@ -122,11 +130,25 @@ def bezier_coefficients(state: ControllerState) -> jax.Array:
     """The step's Bezier coefficients (8, 6) in role coordinates: alpha[0] = step-start posture (Eq. 12),
     alpha[1..4] from the policy, alpha[5] by impact invariance (module docstring)."""
     start = symmetry.joints_to_role(state.step_start_q, state.stance)
-    end = symmetry.swap_roles(start)
+    end = symmetry.swap_roles(symmetry.joints_to_role(state.step_mirror_q, state.stance))
     return jnp.concatenate([start[:, None], state.params.alpha_free.astype(start.dtype), end[:, None]], axis=1)
 
 
-def _swap(state: ControllerState, robot: RobotState) -> ControllerState:
+def _placement_joints(swing: jax.Array) -> jax.Array:
+    """Motor indices (2,) of the swing hip pitch and roll, which the foot-placement offsets move."""
+    return jnp.stack([symmetry.leg_motor_index(swing, symmetry.HIP_PITCH), symmetry.leg_motor_index(swing, symmetry.HIP_ROLL)])
+
+
+def end_posture(state: ControllerState) -> jax.Array:
+    """The step's desired end posture (10,) in motor joints: alpha[5] plus the foot-placement offsets (at
+    full weight at tau = 1; none if v[k] was not taken yet); the feet, which have no curve, are 0."""
+    alpha_end = bezier_coefficients(state)[:, 5]
+    end = symmetry.role_to_joints(alpha_end, state.stance, jnp.zeros((2,), alpha_end.dtype))
+    offset = jnp.where(state.mid_captured, state.foot_offset, jnp.zeros_like(state.foot_offset))
+    return end.at[_placement_joints(1 - state.stance)].add(offset.astype(end.dtype))
+
+
+def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> ControllerState:
     """The state right after the legs swap roles at robot.time_s."""
     q, _ = _motor(robot)
     n = jnp.maximum(state.num_samples, 1.0)
@@ -135,6 +157,7 @@ def _swap(state: ControllerState, robot: RobotState) -> ControllerState:
         stance=1 - state.stance,
         step_start_time_s=jnp.asarray(robot.time_s, state.step_start_time_s.dtype),
         step_start_q=q,
+        step_mirror_q=end_posture(state).astype(q.dtype) if cfg.step_end_posture == "nominal" else q,
         step_count=state.step_count + 1,
         velocity_sum=jnp.zeros_like(state.velocity_sum),
         error_sum=jnp.zeros_like(state.error_sum),
@@ -169,7 +192,7 @@ def tick(
     swing = 1 - state.stance
     touchdown = (elapsed > 0.5 * t_step) & (robot.foot_pos[swing, 2] < cfg.touchdown_height_m)
     swap = (elapsed >= t_step - 0.5 * dt) | (cfg.touchdown_swap & touchdown)
-    swapped = _swap(state, robot)
+    swapped = _swap(cfg, state, robot)
     state = jax.tree.map(lambda a, b: jnp.where(swap, a, b), swapped, state)
     stance, swing = state.stance, 1 - state.stance
     tau = phase(cfg, state, robot.time_s)
@@ -214,9 +237,7 @@ def tick(
 
     # Eqs. (4, 5): foot-placement offsets on the swing hip pitch and roll, ramped in after mid-step.
     weight, dweight_dtau = regulators.placement_ramp(tau, cfg.foot_placement_ramp)
-    placement_joints = jnp.stack(
-        [symmetry.leg_motor_index(swing, symmetry.HIP_PITCH), symmetry.leg_motor_index(swing, symmetry.HIP_ROLL)]
-    )
+    placement_joints = _placement_joints(swing)
     q_des = q_des.at[placement_joints].add(weight * state.foot_offset)
     dq_des = dq_des.at[placement_joints].add(dweight_dtau / t_step * state.foot_offset)
 
