@@ -66,6 +66,11 @@ def test_negative_reward_weight_is_rejected():
         config_lib.load_config(None, ["reward.vx=-1"])
 
 
+def test_unknown_step_end_posture_is_rejected():
+    with pytest.raises(config_lib.ConfigError, match="controller.step_end_posture.*measured, nominal"):
+        config_lib.load_config(None, ["controller.step_end_posture=target"])
+
+
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_termination_on_tilt(axis):
     cfg = config_lib.EnvConfig()
