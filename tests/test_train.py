@@ -134,6 +134,12 @@ def test_training_curve_cli(tmp_path, capsys):
     png = run_dir / "training_curve.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert "2 generations" in capsys.readouterr().out
+    # Two stages end to end: generations continue, the stage boundary is reported.
+    out = tmp_path / "stages.png"
+    assert curve.main([str(run_dir), str(run_dir), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "2 stages, 4 generations" in capsys.readouterr().out
     (tmp_path / "empty").mkdir()
     assert curve.main([str(tmp_path / "empty")]) == 2
     assert "metrics.jsonl: no metrics records" in capsys.readouterr().err
+    assert curve.main([str(run_dir), str(tmp_path / "empty")]) == 2

@@ -137,11 +137,12 @@ def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Pat
     return _save(figure, path)
 
 
-def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | None = None,
-                  title: str = "") -> pathlib.Path:
+def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | list[float] | None = None,
+                  title: str = "", stage_starts: tuple[tuple[int, str], ...] | list = ()) -> pathlib.Path:
     """The training curve of a run (`trainer.read_metrics`): the population's mean and best episode
-    return and its mean episode length per generation (in s when physics_dt_s is given), against
-    generations and cumulative samples."""
+    return and its mean episode length per generation (in s when physics_dt_s is given: one step for
+    all records or one per record), against generations and cumulative samples. stage_starts: (generation,
+    label) pairs, each drawn as a dashed line where a stage of a multi-stage training begins."""
     if not records:
         raise ValueError("plot_training: the run has no metrics records")
     generation = np.array([r["generation"] for r in records])
@@ -152,17 +153,21 @@ def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: f
     ax.plot(generation, [r["max_return"] for r in records], color="tab:blue", alpha=0.4, lw=0.8, label="best member")
     ax.set_xlabel("generation")
     ax.set_ylabel("episode return")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="lower right" if stage_starts else "upper left", fontsize=8)
     secondary = ax.secondary_xaxis("top", functions=(
         lambda g: np.interp(g, generation, samples), lambda s: np.interp(s, samples, generation)))
     secondary.set_xlabel("samples (millions)")
     ax = axes[0, 1]
     length = np.array([r["mean_length_steps"] for r in records], float)
-    ax.plot(generation, length * physics_dt_s if physics_dt_s else length, color="tab:green")
+    ax.plot(generation, length * np.asarray(physics_dt_s, float) if physics_dt_s is not None else length, color="tab:green")
     ax.set_xlabel("generation")
-    ax.set_ylabel("mean episode length (s)" if physics_dt_s else "mean episode length (physics steps)")
+    ax.set_ylabel("mean episode length (s)" if physics_dt_s is not None else "mean episode length (physics steps)")
     for ax in axes[0]:
         ax.grid(alpha=0.3)
+        for start, label in stage_starts:
+            ax.axvline(start, color="0.4", ls="--", lw=0.8)
+            ax.annotate(label, (start, 1.0), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
+                        ha="right", va="top", color="0.3")
     if title:
         figure.suptitle(title)
     return _save(figure, path)
