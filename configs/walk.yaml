@@ -1,7 +1,8 @@
 # The preset that trains the shipped walking policy (checkpoints/cassie_walk) on a CPU: the `cpu` preset's
-# rates and episodes with a wider noise on the policy's output biases and the controller bounds that the
-# earlier stages of training ran into (checkpoints/cassie_walk/TRAINING.md has every stage's command).
-# Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model whatever this says.
+# rates with wide controller bounds, a wider noise on the policy's output biases, and step ends that
+# mirror the previous step's desired posture (controller.step_end_posture: nominal). Training starts with
+# these 5-s episodes and continues (--resume) with longer ones: checkpoints/cassie_walk/TRAINING.md has
+# every stage's command. Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model.
 env:
   physics_dt_s: 0.001
   control_dt_s: 0.002
@@ -9,6 +10,7 @@ env:
   solver_iterations: 4
   ls_iterations: 8
 controller:
+  step_end_posture: nominal
   # Role order: stance hip roll, yaw, pitch, knee, swing hip roll, yaw, pitch, knee (rad).
   alpha_bounds_rad: [[-0.15, 0.15], [-0.15, 0.15], [-0.6, 1.0], [-1.3, -0.66],
                      [-0.15, 0.38], [-0.2, 0.15], [0.2, 1.38], [-2.7, -1.2]]
@@ -19,7 +21,7 @@ es:
   population_size: 128
   sigma: 0.03
   output_bias_sigma_scale: 10.0
-  learning_rate: 0.01
+  learning_rate: 0.02
 train:
   backend: native
   num_generations: 2000
