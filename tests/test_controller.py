@@ -298,6 +298,14 @@ def test_nominal_step_end_posture_carries_targets_not_measurements(tick_fns, the
         if int(state.step_count) != int(previous.step_count):
             expected = np.asarray(controller.end_posture(previous))
             np.testing.assert_allclose(state.step_mirror_q, expected, atol=1e-6)
+            # ... which is the previous step's alpha[5] in joint coordinates plus its offsets (swing hip pitch, roll).
+            desired = symmetry.role_to_joints(controller.bezier_coefficients(previous)[:, 5], previous.stance, jnp.zeros(2))
+            swing_prev = 1 - int(previous.stance)
+            desired = np.asarray(desired).copy()
+            desired[[symmetry.leg_motor_index(swing_prev, symmetry.HIP_PITCH),
+                     symmetry.leg_motor_index(swing_prev, symmetry.HIP_ROLL)]] += np.asarray(previous.foot_offset)
+            driven = [j for j in range(10) if j not in (4, 9)]
+            np.testing.assert_allclose(expected[driven], desired[driven], atol=1e-6)
             # The measured posture differs (the synthetic joints move freely), and alpha[0] follows it.
             np.testing.assert_allclose(state.step_start_q, _joint_trajectory(t)[MOTORS], atol=1e-6)
             assert np.max(np.abs(np.asarray(state.step_mirror_q) - np.asarray(state.step_start_q))) > 0.01

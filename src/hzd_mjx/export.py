@@ -42,6 +42,8 @@ _ROLE_SIGN = {symmetry.RIGHT: np.ones(8), symmetry.LEFT: np.r_[_FLIP, _FLIP]}
 _JOINT_INDEX = {symmetry.RIGHT: np.r_[_L:_L + 4, 0:4], symmetry.LEFT: np.r_[0:4, _L:_L + 4]}
 # swap_roles as a gather on role coordinates: [st, sw] -> [F sw, F st].
 _SWAP_INDEX, _SWAP_SIGN = np.r_[4:8, 0:4], np.r_[_FLIP, _FLIP]
+# symmetry.mirror (T q) as a gather on motor joints: swap the legs, flip hip roll and yaw.
+_MIRROR_INDEX, _MIRROR_SIGN = np.r_[_L:2 * _L, 0:_L], np.tile(symmetry.MIRROR_SIGNS, 2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,10 +137,10 @@ class Controller:
         roll, pitch, yaw = _rpy(robot.pelvis_quat)
         velocity = np.array(_heading_velocity(robot.pelvis_linvel, yaw))
         command = np.asarray(command, np.float64)
+        q = np.asarray(robot.joint_q, np.float64)[_MOTORS]
         return ControllerState(
             stance=symmetry.RIGHT, step_start_time_s=float(robot.time_s),
-            step_start_q=np.asarray(robot.joint_q, np.float64)[_MOTORS],
-            step_mirror_q=np.asarray(robot.joint_q, np.float64)[_MOTORS], step_count=0,
+            step_start_q=q, step_mirror_q=q, step_count=0,
             velocity_sum=np.zeros(2), error_sum=np.zeros(2), num_samples=0.0,
             avg_velocity=velocity, avg_error=velocity - command, mid_velocity=velocity, mid_velocity_prev=velocity,
             mid_captured=False, foot_offset=np.zeros(2), params=self.decode(np.full(NUM_OUTPUTS, 0.5)),
@@ -153,11 +155,10 @@ class Controller:
         alpha[:, DEGREE] = _SWAP_SIGN * (_ROLE_SIGN[stance] * mirror_q[_ROLE_INDEX[stance]])[_SWAP_INDEX]
         return alpha
 
-    def _end_posture(self, stance: int, start_q: np.ndarray, mirror_q: np.ndarray, alpha_free: np.ndarray,
-                     foot_offset: np.ndarray) -> np.ndarray:
-        """`hzd.controller.end_posture`: the step's desired end posture (10,), feet 0."""
-        end = np.zeros(10)
-        end[_JOINT_INDEX[stance]] = _ROLE_SIGN[stance] * self._alpha(stance, start_q, mirror_q, alpha_free)[:, DEGREE]
+    @staticmethod
+    def _end_posture(stance: int, mirror_q: np.ndarray, foot_offset: np.ndarray) -> np.ndarray:
+        """`hzd.controller.end_posture`: the mirror image of mirror_q plus the swing hip offsets (10,)."""
+        end = _MIRROR_SIGN * mirror_q[_MIRROR_INDEX]
         swing = 1 - stance
         end[swing * _L + symmetry.HIP_PITCH] += foot_offset[0]
         end[swing * _L + symmetry.HIP_ROLL] += foot_offset[1]
@@ -187,8 +188,7 @@ class Controller:
             if num_samples > 0:
                 avg_velocity, avg_error = velocity_sum / num_samples, error_sum / num_samples
             if cfg.step_end_posture == "nominal":
-                step_mirror_q = self._end_posture(stance, step_start_q, step_mirror_q, state.params.alpha_free,
-                                                  state.foot_offset if mid_captured else np.zeros(2))
+                step_mirror_q = self._end_posture(stance, step_mirror_q, state.foot_offset if mid_captured else np.zeros(2))
             else:
                 step_mirror_q = q
             stance, step_start_time_s, step_start_q = 1 - stance, time_s, q

@@ -140,11 +140,11 @@ def _placement_joints(swing: jax.Array) -> jax.Array:
 
 
 def end_posture(state: ControllerState) -> jax.Array:
-    """The step's desired end posture (10,) in motor joints: alpha[5] plus the foot-placement offsets (at
-    full weight at tau = 1; none if v[k] was not taken yet); the feet, which have no curve, are 0."""
-    alpha_end = bezier_coefficients(state)[:, 5]
-    end = symmetry.role_to_joints(alpha_end, state.stance, jnp.zeros((2,), alpha_end.dtype))
+    """The step's desired end posture (10,) in motor joints: alpha[5] (the mirror image of step_mirror_q,
+    module docstring) plus the foot-placement offsets (at full weight at tau = 1; none if v[k] was not
+    taken yet). The feet, which have no curve, hold their mirrored values, which nothing reads."""
     offset = jnp.where(state.mid_captured, state.foot_offset, jnp.zeros_like(state.foot_offset))
+    end = symmetry.mirror(state.step_mirror_q)
     return end.at[_placement_joints(1 - state.stance)].add(offset.astype(end.dtype))
 
 
