@@ -124,7 +124,7 @@ def test_64_rollouts_of_one_second_on_both_backends(config):
     native_result = native.evaluate(thetas, keys)
     mjx_result = make_backend(config, "mjx").evaluate(thetas, keys)
     for result in (native_result, mjx_result):
-        assert result.total_return.shape == (64,) and result.terms.shape == (64, 8)
+        assert result.total_return.shape == (64,) and result.terms.shape == (64, 10)
         assert np.all(np.isfinite(result.total_return))
         assert np.all((result.length_steps > 0) & (result.length_steps <= 2000))
 

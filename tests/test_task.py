@@ -61,9 +61,47 @@ def test_reward_terms_perfect_and_bounded():
     assert terms[0] == pytest.approx(np.exp(-cfg.vx_scale * 0.25), rel=1e-5)
 
 
+def test_step_terms_score_the_last_steps_mean_error():
+    cfg = config_lib.RewardConfig(step_velocity_scale=8.0)
+    np.testing.assert_allclose(reward.step_terms(cfg, jnp.zeros(2)), np.ones(2))
+    np.testing.assert_allclose(reward.step_terms(cfg, jnp.array([0.5, -0.25])), np.exp(-8.0 * np.array([0.25, 0.0625])), rtol=1e-6)
+    assert list(np.asarray(reward.step_weight_vector(config_lib.RewardConfig(step_vy=0.3)))) == pytest.approx([0.0, 0.3])
+
+
+def test_task_tick_adds_the_step_terms_to_the_reward():
+    """Only step_vx weighted: each tick's reward is exactly exp(-scale * avg_error_x^2) of the controller state
+    the tick returns, and the carry's term sums have the paper's 8 terms then the 2 step terms."""
+    import mujoco
+
+    from hzd_mjx.backends import common
+    from hzd_mjx.policy import make_policy
+    from hzd_mjx.task import core
+
+    zero = {f"reward.{name}=0" for name in config_lib.RewardConfig.TERMS}
+    config = config_lib.load_config(None, sorted(zero) + ["reward.step_vx=1", "reward.step_velocity_scale=4"])
+    model = common.make_training_model(config)
+    index = common.ModelIndex.of(model)
+    task = core.make_task(config, index.layout)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    robot = common.robot_from_arrays(index, jnp.asarray(0.0), *(jnp.asarray(x, jnp.float32) for x in
+                                                               (data.qpos, data.qvel, data.site_xpos, data.subtree_com)))
+    theta = make_policy(config.policy).init(jax.random.key(0))
+    episode = task.sample_episode(jax.random.key(1))
+    carry = task.start(theta, episode, robot)
+    carry, _, _ = task.tick(theta, carry, robot, episode, jnp.asarray(True))
+    assert core.TASK_TERMS == config_lib.RewardConfig.TERMS + ("step_vx", "step_vy")
+    assert carry.terms.shape == (10,)
+    error_x = float(carry.controller.avg_error[0])
+    assert abs(error_x) > 0.05  # the command is not met at rest, so the term is informative
+    assert float(carry.total) == pytest.approx(np.exp(-4.0 * error_x**2), rel=1e-5)
+
+
 def test_negative_reward_weight_is_rejected():
     with pytest.raises(config_lib.ConfigError, match="reward.vx"):
         config_lib.load_config(None, ["reward.vx=-1"])
+    with pytest.raises(config_lib.ConfigError, match="reward.step_vy"):
+        config_lib.load_config(None, ["reward.step_vy=-0.1"])
 
 
 def test_unknown_step_end_posture_is_rejected():

@@ -111,12 +111,20 @@ class RewardConfig:
     foot_distance_target_m: float = 0.27
     foot_distance_scale: float = 100.0  # 1/m^2
     alive_bonus: float = 0.0  # added every tick while not fallen
+    # Beyond the paper (0 = off): per-step tracking, on the mean velocity error (actual - command) over the
+    # controller's last completed step (`ControllerState.avg_error`, the quantity the evaluation scores),
+    # exp(-step_velocity_scale * error^2) per component, held between swaps. HZD task only (`task.core`).
+    step_vx: float = 0.0
+    step_vy: float = 0.0
+    step_velocity_scale: float = 10.0  # 1/(m/s)^2
 
     TERMS: typing.ClassVar[tuple[str, ...]] = ("vx", "vy", "height", "torque", "com", "orientation", "angvel", "foot_distance")
+    STEP_TERMS: typing.ClassVar[tuple[str, ...]] = ("step_vx", "step_vy")
 
     def check(self, prefix: str = "reward") -> None:
         for field in dataclasses.fields(self):
-            if field.name.endswith("_scale") or field.name in self.TERMS or field.name == "alive_bonus":
+            if (field.name.endswith("_scale") or field.name in self.TERMS + self.STEP_TERMS
+                    or field.name == "alive_bonus"):
                 _check(getattr(self, field.name) >= 0, f"{prefix}.{field.name}", "must be >= 0")
 
     def weights(self) -> dict[str, float]:

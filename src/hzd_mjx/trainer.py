@@ -27,6 +27,7 @@ from hzd_mjx import es
 from hzd_mjx.backends import make_backend, resolve_backend
 from hzd_mjx.config import Config
 from hzd_mjx.es import distributed
+from hzd_mjx.task import core
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.yaml"
@@ -152,7 +153,7 @@ class Trainer:
             wall_s=wall_s,
             samples_per_s=samples / wall_s,
         )
-        for name, value in zip(config_lib.RewardConfig.TERMS, aux["terms"].mean(axis=0)):
+        for name, value in zip(core.TASK_TERMS, aux["terms"].mean(axis=0)):
             record[f"reward/{name}"] = float(value)
         return record
 

@@ -14,7 +14,7 @@ import numpy as np
 from flax import struct
 
 from hzd_mjx import policy as policy_lib
-from hzd_mjx.config import Config
+from hzd_mjx.config import Config, RewardConfig
 from hzd_mjx.hzd import controller as hzd_controller
 from hzd_mjx.hzd.pd import pd_torque
 from hzd_mjx.robot import names
@@ -26,6 +26,8 @@ from hzd_mjx.types import PDTargets, RobotState
 # A rollout whose physics diverged gets this return: rewards are >= 0 (weights are checked >= 0), so no
 # rollout that stayed finite can score lower.
 WORST_RETURN = 0.0
+# The task's reward terms: the paper's 8 per-tick terms, then the per-step tracking terms.
+TASK_TERMS = RewardConfig.TERMS + RewardConfig.STEP_TERMS
 
 
 @struct.dataclass
@@ -36,7 +38,7 @@ class Carry:
     alive: jax.Array  # () bool, not fallen, not diverged
     num_ticks: jax.Array  # () int32, ticks survived
     total: jax.Array  # () sum of rewards while alive
-    terms: jax.Array  # (8,) sums of the unweighted reward terms while alive
+    terms: jax.Array  # (10,) sums of the unweighted reward terms while alive, TASK_TERMS order
     diverged: jax.Array  # () bool, the physics produced NaN/inf or reset itself
 
 
@@ -46,7 +48,7 @@ class RolloutResult:
 
     total_return: jax.Array  # () sum of rewards (WORST_RETURN if diverged)
     length_steps: jax.Array  # () physics steps survived
-    terms: jax.Array  # (8,) per-tick means of the unweighted reward terms, RewardConfig.TERMS order
+    terms: jax.Array  # (10,) per-tick means of the unweighted reward terms, TASK_TERMS order
     diverged: jax.Array  # () bool
 
 
@@ -84,7 +86,7 @@ class Task:
             alive=jnp.asarray(True),
             num_ticks=jnp.asarray(0, jnp.int32),
             total=jnp.asarray(0.0, jnp.float32),
-            terms=jnp.zeros((len(reward_lib.TERMS),), jnp.float32),
+            terms=jnp.zeros((len(TASK_TERMS),), jnp.float32),
             diverged=jnp.asarray(False),
         )
 
@@ -111,8 +113,10 @@ class Task:
                                                   command, cfg.env.control_dt_s)
         motor = jnp.asarray(names.MOTOR_IN_JOINTS)
         torque = pd_torque(targets, robot.joint_q[motor], robot.joint_dq[motor], self.torque_limit)
-        terms = reward_lib.reward_terms(cfg.reward, robot, command, torque)
-        reward = jnp.dot(reward_lib.weight_vector(cfg.reward), terms) + cfg.reward.alive_bonus
+        terms = jnp.concatenate([reward_lib.reward_terms(cfg.reward, robot, command, torque),
+                                 reward_lib.step_terms(cfg.reward, controller.avg_error)])
+        weights = jnp.concatenate([reward_lib.weight_vector(cfg.reward), reward_lib.step_weight_vector(cfg.reward)])
+        reward = jnp.dot(weights, terms) + cfg.reward.alive_bonus
 
         carry = Carry(
             controller=controller,

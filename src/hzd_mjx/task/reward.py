@@ -2,6 +2,8 @@
 
 `TERMS` pairs each term name with its function; `RewardConfig` has a weight field of the same name
 (a test checks the one-to-one match). Every term is a pure function of one robot's state.
+`step_terms` (beyond the paper, weights 0 by default) score the controller's per-step mean velocity
+error instead: the walking task (`task.core`) appends them, in `RewardConfig.STEP_TERMS` order.
 """
 
 from __future__ import annotations
@@ -92,3 +94,14 @@ def reward_terms(cfg: RewardConfig, robot: RobotState, command: jax.Array, torqu
 def weight_vector(cfg: RewardConfig) -> jax.Array:
     """(8,) the weights, in `RewardConfig.TERMS` order."""
     return jnp.array([getattr(cfg, name) for name in RewardConfig.TERMS], jnp.float32)
+
+
+def step_terms(cfg: RewardConfig, step_error: jax.Array) -> jax.Array:
+    """(2,) [step_vx, step_vy]: exp(-step_velocity_scale * e^2) of the last completed step's mean
+    velocity error e (2,) = (vx, vy) - command, m/s (`ControllerState.avg_error`)."""
+    return _kernel(cfg.step_velocity_scale, jnp.asarray(step_error) ** 2)
+
+
+def step_weight_vector(cfg: RewardConfig) -> jax.Array:
+    """(2,) the weights of `step_terms`, in `RewardConfig.STEP_TERMS` order."""
+    return jnp.array([getattr(cfg, name) for name in RewardConfig.STEP_TERMS], jnp.float32)
