@@ -394,6 +394,24 @@ def test_foot_placement_offsets_and_step_averages(tick_fns, theta):
     np.testing.assert_allclose(diff[: tick_index(1.0), others], 0.0, atol=1e-6)
 
 
+@pytest.mark.parametrize("lateral_derivative", ["mid_step", "step_means"])
+def test_lateral_derivative_differences_mid_steps_or_step_means(policy, theta, lateral_derivative):
+    """Three steps at lateral velocities a, b, c (0.35 s each, yaw 0): at the third capture, Eq. (5) with Kpy 0.3,
+    Kdy 0.2 is 0.3 c + 0.2 (c - b) from mid-step velocities, or 0.3 c + 0.2 (b - a) from the last two steps' means."""
+    cfg = ControllerConfig(kfp_bounds=((0.0, 0.0), (0.0, 0.0), (0.3, 0.3), (0.2, 0.2)), lateral_derivative=lateral_derivative)
+    tick = jax.jit(controller.make_tick_fn(cfg, policy, DT))
+    a, b, c = 0.1, -0.25, 0.05
+    velocity = lambda t: (0.0, (a, b, c)[min(int((t + 0.5 * DT) / cfg.step_time_s), 2)], 0.0)  # noqa: E731
+    state = controller.init_state(cfg, synthetic_robot(0.0, linvel=velocity(0.0)), jnp.zeros(2))
+    for i in range(1, 900):
+        state, _ = tick(theta, state, synthetic_robot(i * DT, linvel=velocity(i * DT)), jnp.zeros(2))
+    assert int(state.step_count) == 2 and bool(state.mid_captured)
+    np.testing.assert_allclose(state.avg_velocity[1], b, atol=1e-5)
+    np.testing.assert_allclose(state.avg_velocity_prev[1], a, atol=1e-5)
+    derivative = c - b if lateral_derivative == "mid_step" else b - a
+    np.testing.assert_allclose(state.foot_offset[1], 0.3 * c + 0.2 * derivative, atol=1e-5)
+
+
 def test_touchdown_swap(tick_fns, theta):
     for name, expected_swap in (("touchdown", 0.176), ("default", 0.35)):
         cfg, tick = tick_fns[name]

@@ -97,14 +97,17 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
         step_mirror_q=uniform(-1.2, 1.2, 10),
         step_count=int(rng.integers(0, 3)), velocity_sum=uniform(-20, 20, 2), error_sum=uniform(-20, 20, 2),
         num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
+        avg_velocity_prev=uniform(-1, 1, 2),
         mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
         foot_offset=uniform(-0.2, 0.2, 2), params=export.make_controller(config_lib.Config(), np.zeros(5069)).decode(outputs),
     )
 
 
-@pytest.mark.parametrize("touchdown_swap, step_end_posture", [(False, "measured"), (True, "measured"), (False, "nominal")])
-def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_posture):
-    config = _config(touchdown_swap=touchdown_swap, step_end_posture=step_end_posture)
+@pytest.mark.parametrize("touchdown_swap, step_end_posture, lateral_derivative",
+                         [(False, "measured", "mid_step"), (True, "measured", "mid_step"), (False, "nominal", "mid_step"),
+                          (False, "nominal", "step_means")])
+def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_posture, lateral_derivative):
+    config = _config(touchdown_swap=touchdown_swap, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     rng = np.random.default_rng(2 + touchdown_swap)
@@ -131,11 +134,12 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
             cases += 1
 
 
-@pytest.mark.parametrize("step_end_posture", ["measured", "nominal"])
-def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture):
+@pytest.mark.parametrize("step_end_posture, lateral_derivative",
+                         [("measured", "mid_step"), ("nominal", "mid_step"), ("nominal", "step_means")])
+def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative):
     """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
     A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
-    config = _config(step_time_s=0.3333, step_end_posture=step_end_posture)
+    config = _config(step_time_s=0.3333, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     theta = _theta(policy, 7)

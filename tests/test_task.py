@@ -104,6 +104,11 @@ def test_negative_reward_weight_is_rejected():
         config_lib.load_config(None, ["reward.step_vy=-0.1"])
 
 
+def test_unknown_lateral_derivative_is_rejected():
+    with pytest.raises(config_lib.ConfigError, match="controller.lateral_derivative.*mid_step, step_means"):
+        config_lib.load_config(None, ["controller.lateral_derivative=both"])
+
+
 def test_unknown_step_end_posture_is_rejected():
     with pytest.raises(config_lib.ConfigError, match="controller.step_end_posture.*measured, nominal"):
         config_lib.load_config(None, ["controller.step_end_posture=target"])

@@ -132,6 +132,7 @@ class RewardConfig:
 
 
 STEP_END_POSTURES = ("measured", "nominal")
+LATERAL_DERIVATIVES = ("mid_step", "step_means")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,6 +152,10 @@ class ControllerConfig:
     # (= alpha[0]); "nominal", the previous step's desired end posture (its alpha[5] plus the foot-placement
     # offsets), so that tracking errors at touchdown do not carry into the next steps' end postures.
     step_end_posture: str = "measured"
+    # What the derivative term of Eq. (5) differences: "mid_step", v_y[k] - v_y[k-1] (mid-step means, as Eq. 4);
+    # "step_means", the mean lateral velocities of the last two completed steps, which regulates the step
+    # width until the per-step means stop alternating (hzd/controller.py explains).
+    lateral_derivative: str = "mid_step"
     # Joint-side PD stiffness, fixed (the policy sets the damping). N m / rad.
     kp: tuple[float, ...] = (400.0, 400.0, 400.0, 400.0, 100.0)
     # Eq. (10): bounds of the free Bezier coefficients alpha[1..4], rad, role order (see above).
@@ -184,6 +189,8 @@ class ControllerConfig:
         _check(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
         _check(self.step_end_posture in STEP_END_POSTURES, f"{prefix}.step_end_posture",
                f"expected one of {', '.join(STEP_END_POSTURES)}, got {self.step_end_posture!r}")
+        _check(self.lateral_derivative in LATERAL_DERIVATIVES, f"{prefix}.lateral_derivative",
+               f"expected one of {', '.join(LATERAL_DERIVATIVES)}, got {self.lateral_derivative!r}")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):

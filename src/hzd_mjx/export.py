@@ -142,7 +142,8 @@ class Controller:
             stance=symmetry.RIGHT, step_start_time_s=float(robot.time_s),
             step_start_q=q, step_mirror_q=q, step_count=0,
             velocity_sum=np.zeros(2), error_sum=np.zeros(2), num_samples=0.0,
-            avg_velocity=velocity, avg_error=velocity - command, mid_velocity=velocity, mid_velocity_prev=velocity,
+            avg_velocity=velocity, avg_error=velocity - command, avg_velocity_prev=velocity,
+            mid_velocity=velocity, mid_velocity_prev=velocity,
             mid_captured=False, foot_offset=np.zeros(2), params=self.decode(np.full(NUM_OUTPUTS, 0.5)),
         )
 
@@ -182,9 +183,11 @@ class Controller:
         step_count, num_samples = int(state.step_count), float(state.num_samples)
         velocity_sum, error_sum = state.velocity_sum, state.error_sum
         avg_velocity, avg_error, mid_captured = state.avg_velocity, state.avg_error, bool(state.mid_captured)
+        avg_velocity_prev = state.avg_velocity_prev
         elapsed = time_s - step_start_time_s
         touchdown = elapsed > 0.5 * t_step and float(robot.foot_pos[1 - stance][2]) < cfg.touchdown_height_m
         if elapsed >= t_step - 0.5 * dt or (cfg.touchdown_swap and touchdown):
+            avg_velocity_prev = avg_velocity
             if num_samples > 0:
                 avg_velocity, avg_error = velocity_sum / num_samples, error_sum / num_samples
             if cfg.step_end_posture == "nominal":
@@ -213,7 +216,10 @@ class Controller:
             v_prev = v_mid if step_count == 0 else mid_velocity
             kpx, kdx, kpy, kdy = (float(k) for k in params.kfp)
             delta_pitch = kpx * (v_mid[0] - cx) + kdx * (v_mid[0] - v_prev[0])
-            delta_roll = kpy * (v_mid[1] - cy) + kdy * (v_mid[1] - v_prev[1])
+            if cfg.lateral_derivative == "step_means":  # the last two completed steps' means
+                delta_roll = kpy * (v_mid[1] - cy) + kdy * float(avg_velocity[1] - avg_velocity_prev[1])
+            else:
+                delta_roll = kpy * (v_mid[1] - cy) + kdy * (v_mid[1] - v_prev[1])
             mid_velocity, mid_velocity_prev = v_mid, v_prev
             foot_offset = np.array([PLACEMENT_PITCH_SIGN * delta_pitch, PLACEMENT_ROLL_SIGN * delta_roll])
             mid_captured = True
@@ -255,7 +261,7 @@ class Controller:
             stance=stance, step_start_time_s=step_start_time_s, step_start_q=step_start_q, step_mirror_q=step_mirror_q,
             step_count=step_count,
             velocity_sum=velocity_sum, error_sum=error_sum, num_samples=num_samples, avg_velocity=avg_velocity,
-            avg_error=avg_error, mid_velocity=mid_velocity, mid_velocity_prev=mid_velocity_prev,
+            avg_error=avg_error, avg_velocity_prev=avg_velocity_prev, mid_velocity=mid_velocity, mid_velocity_prev=mid_velocity_prev,
             mid_captured=mid_captured, foot_offset=foot_offset, params=params,
         )
         return new_state, PDTargets(q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff)

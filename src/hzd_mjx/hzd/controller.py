@@ -28,6 +28,16 @@ Mid-step velocities: v[k] is taken once per step, when tau first reaches 0.5; v[
 moment (not at the swap), which is equivalent. In the first step there is no v[k-1] and v[k] stands
 in for it, so the derivative terms of Eqs. (4, 5) start at zero.
 
+Lateral derivative term (`cfg.lateral_derivative`): "mid_step" differences the mid-step velocities,
+v_y[k] - v_y[k-1], as Eq. (4) does; "step_means" differences the mean lateral velocities of the last two
+completed steps instead (the proportional term keeps v_y[k]). Why it matters: under the mirror of
+impact invariance hip roll flips sign, so the roll offsets of consecutive steps cancel in their common
+part and add up in their alternating part, which is the step width. The width therefore settles where
+the alternating part of what Eq. (5) sees is zero. With "mid_step" that is the first half of each step,
+and the per-step means can still alternate (the pelvis swings a few cm further to each side than it
+returns); with "step_means" the derivative term integrates exactly that alternation into the width, until
+the per-step means, which the evaluation scores, stop alternating.
+
 Averaged velocities (policy inputs): per-step means. `avg_velocity` and `avg_error` are the means of
 the heading-frame (vx, vy) and of (v - command) over the last completed step, updated at each swap
 (at the start, the initial velocity and its error).
@@ -68,6 +78,7 @@ class ControllerState:
     num_samples: jax.Array  # () ticks summed in this step
     avg_velocity: jax.Array  # (2,) m/s, mean (vx, vy) over the last completed step (policy input)
     avg_error: jax.Array  # (2,) m/s, mean (v - command) over the last completed step (policy input)
+    avg_velocity_prev: jax.Array  # (2,) m/s, mean (vx, vy) over the step before that
     mid_velocity: jax.Array  # (2,) m/s, v[k]: mean (vx, vy) over the first half of the latest step
     mid_velocity_prev: jax.Array  # (2,) m/s, v[k-1]
     mid_captured: jax.Array  # () bool, v[k] already taken in this step
@@ -106,6 +117,7 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
         num_samples=jnp.asarray(0.0, v.dtype),
         avg_velocity=v,
         avg_error=v - command,
+        avg_velocity_prev=v,
         mid_velocity=v,
         mid_velocity_prev=v,
         mid_captured=jnp.asarray(False),
@@ -163,6 +175,7 @@ def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> C
         error_sum=jnp.zeros_like(state.error_sum),
         num_samples=jnp.zeros_like(state.num_samples),
         avg_velocity=jnp.where(has_samples, state.velocity_sum / n, state.avg_velocity),
+        avg_velocity_prev=state.avg_velocity,
         avg_error=jnp.where(has_samples, state.error_sum / n, state.avg_error),
         mid_captured=jnp.asarray(False),
     )
@@ -212,7 +225,10 @@ def tick(
     capture = (tau >= 0.5) & ~state.mid_captured
     v_mid = state.velocity_sum / state.num_samples
     v_prev = jnp.where(state.step_count == 0, v_mid, state.mid_velocity)  # no step k-1 before the first
-    offset = regulators.foot_placement(params.kfp, v_mid, v_prev, command)
+    v_before = v_prev  # what the derivative terms difference v_mid with
+    if cfg.lateral_derivative == "step_means":  # module docstring: v_y[k] - v_y[k-1] := the last two steps' means
+        v_before = v_prev.at[1].set(v_mid[1] - (state.avg_velocity[1] - state.avg_velocity_prev[1]))
+    offset = regulators.foot_placement(params.kfp, v_mid, v_before, command)
     state = state.replace(
         mid_velocity=jnp.where(capture, v_mid, state.mid_velocity),
         mid_velocity_prev=jnp.where(capture, v_prev, state.mid_velocity_prev),
