@@ -2,7 +2,7 @@ env:
   model_variant: feet
   physics_dt_s: 0.001
   control_dt_s: 0.002
-  episode_steps: 20000
+  episode_steps: 15000
   solver_iterations: 4
   ls_iterations: 8
   command_vx_range:
@@ -11,7 +11,7 @@ env:
   command_vy_range:
   - -0.3
   - 0.3
-  command_resample_s: 5.0
+  command_resample_s: 3.0
   init_joint_noise_rad: 0.02
   init_height_noise_m: 0.01
   push_probability: 0.0
@@ -47,11 +47,15 @@ reward:
   foot_distance_target_m: 0.27
   foot_distance_scale: 100.0
   alive_bonus: 0.0
+  step_vx: 0.5
+  step_vy: 1.0
+  step_velocity_scale: 20.0
 controller:
   step_time_s: 0.35
   touchdown_swap: false
   touchdown_height_m: 0.02
   step_end_posture: nominal
+  lateral_derivative: step_means
   kp:
   - 400.0
   - 400.0
@@ -148,7 +152,7 @@ es:
   sigma: 0.03
   sigma_decay: 1.0
   sigma_min: 0.001
-  learning_rate: 0.02
+  learning_rate: 0.01
   learning_rate_decay: 1.0
   learning_rate_min: 0.0
   weight_decay: 0.005
