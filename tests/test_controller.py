@@ -119,7 +119,7 @@ def test_euler_angles_rates_and_heading_velocity():
 
 def test_foot_placement_worked_values():
     kfp = jnp.array([0.2, 0.1, 0.3, 0.05])
-    delta = regulators.foot_placement(kfp, jnp.array([0.6, -0.1]), jnp.array([0.4, 0.1]), jnp.array([0.5, 0.0]))
+    delta = regulators.foot_placement(kfp, jnp.array([0.6, -0.1]), jnp.array([0.6, -0.1]) - jnp.array([0.4, 0.1]), jnp.array([0.5, 0.0]))
     np.testing.assert_allclose(delta, [0.2 * 0.1 + 0.1 * 0.2, 0.3 * -0.1 + 0.05 * -0.2], atol=1e-6)
     weight, _ = regulators.placement_ramp(jnp.array([0.0, 0.49, 0.5, 0.6, 0.7, 1.0]), 0.2)
     np.testing.assert_allclose(weight, [0, 0, 0, 0.5, 1, 1], atol=1e-6)
@@ -133,7 +133,7 @@ def test_foot_placement_steps_towards_the_velocity_error(model):
     data = mujoco.MjData(model)
     kfp = jnp.array([0.3, 0.0, 0.3, 0.0])
     for error, axis in (((0.5, 0.0), 0), ((0.0, 0.3), 1), ((-0.4, 0.0), 0), ((0.0, -0.3), 1)):
-        delta = np.asarray(regulators.foot_placement(kfp, jnp.asarray(error), jnp.asarray(error), jnp.zeros(2)))
+        delta = np.asarray(regulators.foot_placement(kfp, jnp.asarray(error), jnp.zeros(2), jnp.zeros(2)))
         for side in names.SIDES:
             mujoco.mj_resetDataKeyframe(model, data, model.key(names.STANDING_KEYFRAME).id)
             mujoco.mj_kinematics(model, data)

@@ -215,11 +215,10 @@ class Controller:
             v_mid = velocity_sum / num_samples
             v_prev = v_mid if step_count == 0 else mid_velocity
             kpx, kdx, kpy, kdy = (float(k) for k in params.kfp)
+            lateral_change = (float(avg_velocity[1] - avg_velocity_prev[1]) if cfg.lateral_derivative == "step_means"
+                              else v_mid[1] - v_prev[1])  # the last two completed steps' means, or mid-steps
             delta_pitch = kpx * (v_mid[0] - cx) + kdx * (v_mid[0] - v_prev[0])
-            if cfg.lateral_derivative == "step_means":  # the last two completed steps' means
-                delta_roll = kpy * (v_mid[1] - cy) + kdy * float(avg_velocity[1] - avg_velocity_prev[1])
-            else:
-                delta_roll = kpy * (v_mid[1] - cy) + kdy * (v_mid[1] - v_prev[1])
+            delta_roll = kpy * (v_mid[1] - cy) + kdy * lateral_change
             mid_velocity, mid_velocity_prev = v_mid, v_prev
             foot_offset = np.array([PLACEMENT_PITCH_SIGN * delta_pitch, PLACEMENT_ROLL_SIGN * delta_roll])
             mid_captured = True

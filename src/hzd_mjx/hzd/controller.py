@@ -225,10 +225,10 @@ def tick(
     capture = (tau >= 0.5) & ~state.mid_captured
     v_mid = state.velocity_sum / state.num_samples
     v_prev = jnp.where(state.step_count == 0, v_mid, state.mid_velocity)  # no step k-1 before the first
-    v_before = v_prev  # what the derivative terms difference v_mid with
-    if cfg.lateral_derivative == "step_means":  # module docstring: v_y[k] - v_y[k-1] := the last two steps' means
-        v_before = v_prev.at[1].set(v_mid[1] - (state.avg_velocity[1] - state.avg_velocity_prev[1]))
-    offset = regulators.foot_placement(params.kfp, v_mid, v_before, command)
+    v_change = v_mid - v_prev  # v[k] - v[k-1] of the derivative terms
+    if cfg.lateral_derivative == "step_means":  # module docstring: the last two completed steps' means
+        v_change = v_change.at[1].set(state.avg_velocity[1] - state.avg_velocity_prev[1])
+    offset = regulators.foot_placement(params.kfp, v_mid, v_change, command)
     state = state.replace(
         mid_velocity=jnp.where(capture, v_mid, state.mid_velocity),
         mid_velocity_prev=jnp.where(capture, v_prev, state.mid_velocity_prev),

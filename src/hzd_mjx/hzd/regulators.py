@@ -24,17 +24,18 @@ PLACEMENT_PITCH_SIGN = 1.0
 PLACEMENT_ROLL_SIGN = 1.0
 
 
-def foot_placement(kfp: jax.Array, v_mid: jax.Array, v_mid_prev: jax.Array, v_des: jax.Array) -> jax.Array:
+def foot_placement(kfp: jax.Array, v_mid: jax.Array, v_change: jax.Array, v_des: jax.Array) -> jax.Array:
     """Eqs. (4, 5): swing-leg target offsets [delta hip pitch, delta hip roll], rad (2,), joint coordinates.
 
     kfp (4,) = [Kpx, Kdx, Kpy, Kdy]; v_mid (2,) = heading-frame (vx, vy) averaged over the first half
-    of step k; v_mid_prev (2,) the same for step k-1; v_des (2,) the command, m/s.
+    of step k; v_change (2,) what the derivative terms see, v[k] - v[k-1] (`hzd.controller` chooses it);
+    v_des (2,) the command, m/s.
     """
     kpx, kdx, kpy, kdy = kfp[0], kfp[1], kfp[2], kfp[3]
     # Eq. (4): foot placement, longitudinal, on the swing hip pitch.
-    delta_pitch = kpx * (v_mid[0] - v_des[0]) + kdx * (v_mid[0] - v_mid_prev[0])
+    delta_pitch = kpx * (v_mid[0] - v_des[0]) + kdx * v_change[0]
     # Eq. (5): foot placement, lateral, on the swing hip roll.
-    delta_roll = kpy * (v_mid[1] - v_des[1]) + kdy * (v_mid[1] - v_mid_prev[1])
+    delta_roll = kpy * (v_mid[1] - v_des[1]) + kdy * v_change[1]
     return jnp.stack([PLACEMENT_PITCH_SIGN * delta_pitch, PLACEMENT_ROLL_SIGN * delta_roll])
 
 

@@ -115,8 +115,7 @@ class Task:
         torque = pd_torque(targets, robot.joint_q[motor], robot.joint_dq[motor], self.torque_limit)
         terms = jnp.concatenate([reward_lib.reward_terms(cfg.reward, robot, command, torque),
                                  reward_lib.step_terms(cfg.reward, controller.avg_error)])
-        weights = jnp.concatenate([reward_lib.weight_vector(cfg.reward), reward_lib.step_weight_vector(cfg.reward)])
-        reward = jnp.dot(weights, terms) + cfg.reward.alive_bonus
+        reward = jnp.dot(reward_lib.weight_vector(cfg.reward, TASK_TERMS), terms) + cfg.reward.alive_bonus
 
         carry = Carry(
             controller=controller,

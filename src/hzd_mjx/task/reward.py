@@ -91,17 +91,12 @@ def reward_terms(cfg: RewardConfig, robot: RobotState, command: jax.Array, torqu
     return jnp.stack([TERMS[name](cfg, robot, command, torque) for name in RewardConfig.TERMS])
 
 
-def weight_vector(cfg: RewardConfig) -> jax.Array:
-    """(8,) the weights, in `RewardConfig.TERMS` order."""
-    return jnp.array([getattr(cfg, name) for name in RewardConfig.TERMS], jnp.float32)
+def weight_vector(cfg: RewardConfig, names: tuple[str, ...] = RewardConfig.TERMS) -> jax.Array:
+    """The weights of the named terms, in that order (default: the paper's 8, `RewardConfig.TERMS`)."""
+    return jnp.array([getattr(cfg, name) for name in names], jnp.float32)
 
 
 def step_terms(cfg: RewardConfig, step_error: jax.Array) -> jax.Array:
     """(2,) [step_vx, step_vy]: exp(-step_velocity_scale * e^2) of the last completed step's mean
     velocity error e (2,) = (vx, vy) - command, m/s (`ControllerState.avg_error`)."""
     return _kernel(cfg.step_velocity_scale, jnp.asarray(step_error) ** 2)
-
-
-def step_weight_vector(cfg: RewardConfig) -> jax.Array:
-    """(2,) the weights of `step_terms`, in `RewardConfig.STEP_TERMS` order."""
-    return jnp.array([getattr(cfg, name) for name in RewardConfig.STEP_TERMS], jnp.float32)
