@@ -442,6 +442,43 @@ def test_observation_worked_values(policy):
     np.testing.assert_allclose(np.asarray(obs)[[0, 1, 2, 3, 4, 5, 7]], [0.0, 0.1, 0.0, 0.0, 0.0, -0.1, 0.1], atol=1e-5)
 
 
+def _mirrored(robot: RobotState) -> RobotState:
+    """The robot reflected in its sagittal plane (y -> -y): vectors (x, -y, z), axial vectors and the
+    quaternion's axis (-x, y, -z), legs swapped with hip roll and yaw flipped (`symmetry`)."""
+    flip = jnp.array([1.0, -1.0, 1.0])
+    leg_signs = jnp.array([-1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0])  # roll, yaw flip; pitch ... foot do not
+    legs = lambda q: jnp.concatenate([leg_signs * q[7:], leg_signs * q[:7]])  # noqa: E731
+    return robot.replace(pelvis_pos=robot.pelvis_pos * flip, pelvis_quat=robot.pelvis_quat * jnp.array([1.0, -1.0, 1.0, -1.0]),
+                         pelvis_linvel=robot.pelvis_linvel * flip, pelvis_angvel=-robot.pelvis_angvel * flip,
+                         joint_q=legs(robot.joint_q), joint_dq=legs(robot.joint_dq), foot_pos=robot.foot_pos[::-1] * flip)
+
+
+@pytest.mark.parametrize("mirror_observation", [False, True])
+def test_mirror_observation_makes_left_stance_see_the_mirrored_right_stance(mirror_observation):
+    """With the option, the policy in left stance on the mirrored robot (mirrored command and step
+    averages too) sees exactly what it sees in right stance on the robot itself; without it, not."""
+    policy_cfg = PolicyConfig(mirror_observation=mirror_observation)
+    cfg = ControllerConfig()
+    robot = synthetic_robot(0.3, linvel=(0.4, 0.2, 0.0)).replace(
+        pelvis_quat=jnp.asarray(_quat_from_rpy(0.12, -0.05, 0.2), jnp.float32), pelvis_angvel=jnp.array([0.7, -0.3, 0.5]))
+    command, flip = jnp.array([0.3, 0.15]), jnp.array([1.0, -1.0])
+    right = controller.init_state(cfg, robot, command).replace(
+        stance=jnp.int32(symmetry.RIGHT), avg_velocity=jnp.array([0.35, 0.1]), avg_error=jnp.array([0.05, -0.05]))
+    left = right.replace(stance=jnp.int32(symmetry.LEFT), avg_velocity=right.avg_velocity * flip,
+                         avg_error=right.avg_error * flip)
+    obs_right = np.asarray(controller.observation(policy_cfg, right, robot, command))
+    obs_left = np.asarray(controller.observation(policy_cfg, left, _mirrored(robot), command * flip))
+    lateral = policy_lib.MIRROR_SIGNS < 0
+    assert np.all(np.abs(obs_right[lateral]) > 1e-3)  # every lateral input is non-zero here
+    if mirror_observation:
+        np.testing.assert_allclose(obs_left, obs_right, atol=1e-6)
+    else:
+        np.testing.assert_allclose(obs_left, obs_right * policy_lib.MIRROR_SIGNS, atol=1e-6)
+    # Right stance is never mirrored.
+    plain = controller.observation(PolicyConfig(), right, robot, command)
+    np.testing.assert_allclose(obs_right, np.asarray(plain), atol=0)
+
+
 def test_jit_vmap_over_64_candidates_gives_finite_torques_within_limits(policy, layout):
     cfg = ControllerConfig()
     num = 64

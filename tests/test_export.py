@@ -134,12 +134,16 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
             cases += 1
 
 
-@pytest.mark.parametrize("step_end_posture, lateral_derivative",
-                         [("measured", "mid_step"), ("nominal", "mid_step"), ("nominal", "step_means")])
-def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative):
+@pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation",
+                         [("measured", "mid_step", False), ("nominal", "mid_step", False), ("nominal", "step_means", False),
+                          ("nominal", "step_means", True)])
+def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative, mirror_observation):
     """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
     A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
     config = _config(step_time_s=0.3333, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative)
+    if mirror_observation:
+        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, mirror_observation=True))
+        policy = policy_lib.make_policy(config.policy)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     theta = _theta(policy, 7)

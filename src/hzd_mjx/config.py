@@ -225,6 +225,10 @@ class PolicyConfig:
     roll_rate_range_radps: Range = (-3.0, 3.0)  # Euler angle rates
     pitch_rate_range_radps: Range = (-3.0, 3.0)
     yaw_rate_range_radps: Range = (-3.0, 3.0)
+    # Beyond the paper. True: in left stance the policy sees the mirrored robot (`policy.MIRROR_SIGNS`:
+    # the lateral inputs' signs flipped), as its outputs are right-stance coefficients (Eq. 11), so that
+    # the controller is mirror-symmetric as a whole. False (the paper's reading): the same inputs in both.
+    mirror_observation: bool = False
 
     INPUT_RANGES: typing.ClassVar[tuple[str, ...]] = (
         "vx_range_mps", "vy_range_mps", "error_vx_range_mps", "error_vy_range_mps", "roll_range_rad", "pitch_range_rad",

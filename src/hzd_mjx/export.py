@@ -206,6 +206,8 @@ class Controller:
         # 2. The policy.
         raw = np.array([cx, cy, avg_velocity[0], avg_velocity[1], avg_error[0], avg_error[1], roll, pitch, yaw,
                         roll_rate, pitch_rate, yaw_rate])
+        if self.policy_cfg.mirror_observation and stance == symmetry.LEFT:
+            raw = raw * policy_lib.MIRROR_SIGNS
         obs = np.minimum(np.maximum((raw - self.input_low) / self.input_range - 0.5, -0.5), 0.5)
         params = self.decode(self.mlp(obs))
 

@@ -28,6 +28,9 @@ INPUT_NAMES = (
     "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate",
 )
 NUM_INPUTS = len(INPUT_NAMES)  # 12
+# Each input's sign under the robot's mirror in its sagittal plane (y -> -y): lateral velocities, roll and
+# yaw and their rates flip; forward velocities, pitch and its rate do not (`PolicyConfig.mirror_observation`).
+MIRROR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
 # The PolicyConfig range that normalises each input.
 _INPUT_RANGE_FIELDS = (
     "vx_range_mps", "vy_range_mps", "vx_range_mps", "vy_range_mps", "error_vx_range_mps", "error_vy_range_mps",

@@ -127,9 +127,12 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
 
 
 def observation(cfg: PolicyConfig, state: ControllerState, robot: RobotState, command: jax.Array) -> jax.Array:
-    """The policy's 12 inputs (policy.INPUT_NAMES order), normalised to [-0.5, 0.5] by cfg's ranges."""
+    """The policy's 12 inputs (policy.INPUT_NAMES order), normalised to [-0.5, 0.5] by cfg's ranges;
+    mirrored in left stance with `cfg.mirror_observation`."""
     rpy, rates, _ = _orientation(robot)
     raw = jnp.concatenate([jnp.asarray(command, rpy.dtype), state.avg_velocity, state.avg_error, rpy, rates])
+    if cfg.mirror_observation:  # left stance: what the mirrored robot, in right stance, would measure
+        raw = jnp.where(state.stance == symmetry.LEFT, raw * jnp.asarray(policy_lib.MIRROR_SIGNS, raw.dtype), raw)
     return policy_lib.normalise(cfg, raw)
 
 
