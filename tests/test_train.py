@@ -59,6 +59,23 @@ def test_resume_continues_exactly(tmp_path):
     assert generations == [1, 2, 3, 4]
 
 
+def test_resume_with_a_new_sigma_or_learning_rate_restarts_that_schedule(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=2"]) == 0
+    assert main(["--run-dir", str(run_dir), "--resume", "train.num_generations=3", "es.learning_rate=0.005"]) == 0
+    assert "es.learning_rate: 0.02 in the checkpoint's config, now 0.005" in capsys.readouterr().out
+    assert main(["--run-dir", str(run_dir), "--resume", "train.num_generations=4", "es.sigma=0.01"]) == 0
+    assert "es.sigma: 0.05 in the checkpoint's config, now 0.01" in capsys.readouterr().out
+    records = read_metrics(run_dir)
+    assert [r["generation"] for r in records] == [1, 2, 3, 4]
+    assert [round(r["learning_rate"], 6) for r in records] == [0.02, 0.02, 0.005, 0.005]  # the rate each tell used
+    assert [round(r["sigma"], 6) for r in records] == [0.05, 0.05, 0.05, 0.01]
+    # Resumed without an override, the restored schedule goes on (no message, nothing reset).
+    assert main(["--run-dir", str(run_dir), "--resume", "train.num_generations=5"]) == 0
+    assert "restarts at" not in capsys.readouterr().out
+    assert round(read_metrics(run_dir)[-1]["sigma"], 6) == 0.01
+
+
 def test_resume_after_sigkill(tmp_path):
     straight = tmp_path / "straight"
     assert main(["--config", "smoke", "--run-dir", str(straight), *TINY, "train.num_generations=6"]) == 0

@@ -82,10 +82,24 @@ class Trainer:
         mean = self._initial_mean(key_init)
         self.state = {"es": self.strategy.init(mean, self.es_params), "key": self.key}
         if resume:
-            self.state, _, metadata = self.manager.restore_latest(template=self.state)
+            self.state, saved_config, metadata = self.manager.restore_latest(template=self.state)
             self.key = self.state["key"]
             print(f"resumed from generation {metadata['generation']} in {self.run_dir}")
+            self.state = {**self.state, "es": self._restart_schedules(self.state["es"], saved_config.get("es", {}))}
         self._stop_requested = False
+
+    def _restart_schedules(self, es_state, saved: dict):
+        """A resumed run carries its sigma and learning rate in the ES state (they decay with it). Where the
+        config now sets es.sigma or es.learning_rate to other than the checkpoint was trained under (an
+        override), that schedule restarts at the new value; otherwise it continues where it stood."""
+        changes = {}
+        for key, field in (("sigma", "sigma"), ("learning_rate", "learning_rate")):
+            wanted = float(getattr(self.config.es, key))
+            if key in saved and not np.isclose(float(saved[key]), wanted, rtol=1e-6, atol=0.0):
+                changes[field] = jnp.asarray(wanted, jnp.float32)
+                print(f"es.{key}: {float(saved[key]):g} in the checkpoint's config, now {wanted:g}: "
+                      f"restarts at {wanted:g} (was {float(getattr(es_state, field)):g})")
+        return es_state.replace(**changes) if changes else es_state
 
     # -----------------------------------------------------------------------------------------
     def _initial_mean(self, key: jax.Array) -> jax.Array:
