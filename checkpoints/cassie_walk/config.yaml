@@ -55,7 +55,7 @@ controller:
   touchdown_swap: false
   touchdown_height_m: 0.02
   step_end_posture: nominal
-  lateral_derivative: step_means
+  lateral_derivative: mid_step
   kp:
   - 400.0
   - 400.0
@@ -147,6 +147,7 @@ policy:
   yaw_rate_range_radps:
   - -3.0
   - 3.0
+  mirror_observation: true
 es:
   population_size: 128
   sigma: 0.03
