@@ -72,7 +72,7 @@ def test_resume_with_a_new_sigma_or_learning_rate_restarts_that_schedule(tmp_pat
     assert [round(r["sigma"], 6) for r in records] == [0.05, 0.05, 0.05, 0.01]
     # Resumed without an override, the restored schedule goes on (no message, nothing reset).
     assert main(["--run-dir", str(run_dir), "--resume", "train.num_generations=5"]) == 0
-    assert "restarts at" not in capsys.readouterr().out
+    assert "schedule restarts" not in capsys.readouterr().out
     assert round(read_metrics(run_dir)[-1]["sigma"], 6) == 0.01
 
 

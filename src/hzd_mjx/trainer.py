@@ -93,13 +93,13 @@ class Trainer:
         config now sets es.sigma or es.learning_rate to other than the checkpoint was trained under (an
         override), that schedule restarts at the new value; otherwise it continues where it stood."""
         changes = {}
-        for key, field in (("sigma", "sigma"), ("learning_rate", "learning_rate")):
-            wanted = float(getattr(self.config.es, key))
-            if key in saved and not np.isclose(float(saved[key]), wanted, rtol=1e-6, atol=0.0):
-                changes[field] = jnp.asarray(wanted, jnp.float32)
-                print(f"es.{key}: {float(saved[key]):g} in the checkpoint's config, now {wanted:g}: "
-                      f"restarts at {wanted:g} (was {float(getattr(es_state, field)):g})")
-        return es_state.replace(**changes) if changes else es_state
+        for name in ("sigma", "learning_rate"):
+            wanted = float(getattr(self.config.es, name))
+            if name in saved and not np.isclose(float(saved[name]), wanted, rtol=1e-6, atol=0.0):
+                changes[name] = jnp.asarray(wanted, jnp.float32)
+                print(f"es.{name}: {float(saved[name]):g} in the checkpoint's config, now {wanted:g}: the schedule "
+                      f"restarts at {wanted:g} (the state had {float(getattr(es_state, name)):g})")
+        return es_state.replace(**changes)
 
     # -----------------------------------------------------------------------------------------
     def _initial_mean(self, key: jax.Array) -> jax.Array:
