@@ -82,21 +82,24 @@ class Trainer:
         mean = self._initial_mean(key_init)
         self.state = {"es": self.strategy.init(mean, self.es_params), "key": self.key}
         if resume:
+            initial = self.state["es"]  # the schedules as this config starts them
             self.state, saved_config, metadata = self.manager.restore_latest(template=self.state)
             self.key = self.state["key"]
             print(f"resumed from generation {metadata['generation']} in {self.run_dir}")
-            self.state = {**self.state, "es": self._restart_schedules(self.state["es"], saved_config.get("es", {}))}
+            restarted = self._restart_schedules(self.state["es"], initial, saved_config.get("es", {}))
+            self.state = {**self.state, "es": restarted}
         self._stop_requested = False
 
-    def _restart_schedules(self, es_state, saved: dict):
+    def _restart_schedules(self, es_state, initial, saved: dict):
         """A resumed run carries its sigma and learning rate in the ES state (they decay with it). Where the
         config now sets es.sigma or es.learning_rate to other than the checkpoint was trained under (an
-        override), that schedule restarts at the new value; otherwise it continues where it stood."""
+        override), that schedule restarts where a fresh run starts it (`initial`, the state `strategy.init`
+        made from this config); otherwise it continues where it stood."""
         changes = {}
         for name in ("sigma", "learning_rate"):
             wanted = float(getattr(self.config.es, name))
             if name in saved and not np.isclose(float(saved[name]), wanted, rtol=1e-6, atol=0.0):
-                changes[name] = jnp.asarray(wanted, jnp.float32)
+                changes[name] = getattr(initial, name)
                 print(f"es.{name}: {float(saved[name]):g} in the checkpoint's config, now {wanted:g}: the schedule "
                       f"restarts at {wanted:g} (the state had {float(getattr(es_state, name)):g})")
         return es_state.replace(**changes)
