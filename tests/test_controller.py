@@ -232,10 +232,11 @@ def tick_fns(policy):
     )
     touchdown = ControllerConfig(touchdown_swap=True)
     nominal = dataclasses.replace(fixed_kfp, step_end_posture="nominal")
+    leaky = dataclasses.replace(nominal, width_leak=0.3, lean_leak=0.5)
     return {
         name: (cfg, jax.jit(controller.make_tick_fn(cfg, policy, DT)))
         for name, cfg in (("default", ControllerConfig()), ("fixed_kfp", fixed_kfp), ("touchdown", touchdown),
-                          ("nominal", nominal))
+                          ("nominal", nominal), ("leaky", leaky))
     }
 
 
@@ -324,6 +325,31 @@ def test_nominal_step_end_posture_carries_targets_not_measurements(tick_fns, the
             assert abs(offsets[-1][0]) > 1e-3
         previous = state
     assert len(offsets) == 3
+
+
+def test_width_and_lean_leaks_shrink_the_carried_hip_rolls(tick_fns, theta):
+    """width_leak / lean_leak: at each swap the carried end posture is the nominal one, except that its hip
+    rolls lose those fractions of their width (r_left - r_right) / 2 and lean (r_left + r_right) / 2."""
+    cfg, tick = tick_fns["leaky"]
+    rolls = [symmetry.leg_motor_index(side, symmetry.HIP_ROLL) for side in (symmetry.LEFT, symmetry.RIGHT)]
+    others = [j for j in range(10) if j not in rolls]
+    state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(2))
+    previous, swaps = state, 0
+    for i in range(1, 1101):
+        t = i * DT
+        robot = synthetic_robot(t, _joint_trajectory(t)).replace(pelvis_linvel=jnp.array([0.1, 0.2 * np.sin(9.0 * t), 0.0]))
+        state, _ = tick(theta, state, robot, jnp.array([0.3, -0.1]))
+        if int(state.step_count) != int(previous.step_count):
+            nominal = np.asarray(controller.end_posture(previous))
+            carried = np.asarray(state.step_mirror_q)
+            np.testing.assert_allclose(carried[others], nominal[others], atol=1e-6)
+            (left, right), (new_left, new_right) = nominal[rolls], carried[rolls]
+            assert abs(left - right) > 1e-3 and abs(left + right) > 1e-3  # both parts present, so both are checked
+            np.testing.assert_allclose(new_left - new_right, 0.7 * (left - right), atol=1e-6)
+            np.testing.assert_allclose(new_left + new_right, 0.5 * (left + right), atol=1e-6)
+            swaps += 1
+        previous = state
+    assert swaps == 3
 
 
 def test_last_tick_of_a_step_aims_at_the_end_posture(tick_fns, theta):

@@ -103,11 +103,12 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
     )
 
 
-@pytest.mark.parametrize("touchdown_swap, step_end_posture, lateral_derivative",
-                         [(False, "measured", "mid_step"), (True, "measured", "mid_step"), (False, "nominal", "mid_step"),
-                          (False, "nominal", "step_means")])
-def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_posture, lateral_derivative):
-    config = _config(touchdown_swap=touchdown_swap, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative)
+@pytest.mark.parametrize("touchdown_swap, step_end_posture, lateral_derivative, leak",
+                         [(False, "measured", "mid_step", 0.0), (True, "measured", "mid_step", 0.0),
+                          (False, "nominal", "mid_step", 0.0), (False, "nominal", "step_means", 0.2)])
+def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_posture, lateral_derivative, leak):
+    config = _config(touchdown_swap=touchdown_swap, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative,
+                     width_leak=leak, lean_leak=0.5 * leak)
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     rng = np.random.default_rng(2 + touchdown_swap)
@@ -134,13 +135,14 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
             cases += 1
 
 
-@pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation",
-                         [("measured", "mid_step", False), ("nominal", "mid_step", False), ("nominal", "step_means", False),
-                          ("nominal", "step_means", True)])
-def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative, mirror_observation):
+@pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation, leak",
+                         [("measured", "mid_step", False, 0.0), ("nominal", "mid_step", False, 0.0),
+                          ("nominal", "step_means", False, 0.0), ("nominal", "step_means", True, 0.2)])
+def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative, mirror_observation, leak):
     """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
     A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
-    config = _config(step_time_s=0.3333, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative)
+    config = _config(step_time_s=0.3333, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative,
+                     width_leak=leak, lean_leak=0.5 * leak)
     if mirror_observation:
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, mirror_observation=True))
         policy = policy_lib.make_policy(config.policy)

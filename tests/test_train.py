@@ -105,6 +105,7 @@ def test_resume_after_sigkill(tmp_path):
     ("es.population_size=7", "es.population_size"),
     ("es.sigmaa=0.1", "es.sigmaa"),
     ("env.control_dt_s=0.0007", "env.control_dt_s"),
+    ("controller.lean_leak=1.0", "controller.lean_leak"),
 ])
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, override, key):
     completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), override, timeout=60)

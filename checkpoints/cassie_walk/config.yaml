@@ -56,6 +56,8 @@ controller:
   touchdown_height_m: 0.02
   step_end_posture: nominal
   lateral_derivative: mid_step
+  width_leak: 0.15
+  lean_leak: 0.15
   kp:
   - 400.0
   - 400.0
@@ -150,7 +152,7 @@ policy:
   mirror_observation: true
 es:
   population_size: 128
-  sigma: 0.03
+  sigma: 0.02
   sigma_decay: 1.0
   sigma_min: 0.001
   learning_rate: 0.01
@@ -163,7 +165,7 @@ train:
   backend: native
   num_generations: 2000
   seed: 0
-  checkpoint_every: 10
+  checkpoint_every: 2
   keep_checkpoints: 50
   num_threads: 0
   init_params: ''

@@ -156,6 +156,14 @@ class ControllerConfig:
     # "step_means", the mean lateral velocities of the last two completed steps, which regulates the step
     # width until the per-step means stop alternating (hzd/controller.py explains).
     lateral_derivative: str = "mid_step"
+    # With step_end_posture "nominal": the fraction of the carried end posture's step width (the part of the
+    # two hip rolls the mirror keeps) removed at each leg swap, a leak toward zero width; the width then
+    # settles where the foot-placement offsets balance the leak instead of integrating them from step to
+    # step (hzd/controller.py). 0 = no leak.
+    width_leak: float = 0.0
+    # ... and the fraction of its sideways lean (the part of the two hip rolls the mirror flips) removed at each
+    # swap, which damps a lean that alternates from step to step. 0 = no leak.
+    lean_leak: float = 0.0
     # Joint-side PD stiffness, fixed (the policy sets the damping). N m / rad.
     kp: tuple[float, ...] = (400.0, 400.0, 400.0, 400.0, 100.0)
     # Eq. (10): bounds of the free Bezier coefficients alpha[1..4], rad, role order (see above).
@@ -191,6 +199,9 @@ class ControllerConfig:
                f"expected one of {', '.join(STEP_END_POSTURES)}, got {self.step_end_posture!r}")
         _check(self.lateral_derivative in LATERAL_DERIVATIVES, f"{prefix}.lateral_derivative",
                f"expected one of {', '.join(LATERAL_DERIVATIVES)}, got {self.lateral_derivative!r}")
+        for name in ("width_leak", "lean_leak"):
+            value = getattr(self, name)
+            _check(0.0 <= value < 1.0, f"{prefix}.{name}", f"must be in [0, 1), got {value!r}")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):

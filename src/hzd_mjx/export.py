@@ -31,6 +31,7 @@ from hzd_mjx.types import PDTargets, RobotState
 
 _MOTORS = np.array(symmetry.MOTOR_IN_JOINTS)
 _L = symmetry.NUM_LEG_MOTORS
+_HIP_ROLLS = np.array([symmetry.LEFT * _L + symmetry.HIP_ROLL, symmetry.RIGHT * _L + symmetry.HIP_ROLL])
 _NUM_LEG_JOINTS = len(symmetry.LEG_JOINTS)
 _CHAIN = np.array([symmetry.LEG_JOINTS.index(j) for j in ("hip-pitch", "knee", "shin", "tarsus")])
 _FLIP = symmetry.MIRROR_SIGNS[:4]  # role-coordinate signs under the mirror (hip roll, yaw flip)
@@ -192,6 +193,10 @@ class Controller:
                 avg_velocity, avg_error = velocity_sum / num_samples, error_sum / num_samples
             if cfg.step_end_posture == "nominal":
                 step_mirror_q = self._end_posture(stance, step_mirror_q, state.foot_offset if mid_captured else np.zeros(2))
+                roll_left, roll_right = step_mirror_q[_HIP_ROLLS]
+                width = (1.0 - cfg.width_leak) * 0.5 * (roll_left - roll_right)
+                lean = (1.0 - cfg.lean_leak) * 0.5 * (roll_left + roll_right)
+                step_mirror_q[_HIP_ROLLS] = lean + width, lean - width
             else:
                 step_mirror_q = q
             stance, step_start_time_s, step_start_q = 1 - stance, time_s, q

@@ -22,7 +22,12 @@ alpha[0]); "nominal", the previous step's desired end posture (its alpha[5] plus
 offsets). With "measured" a tracking error at touchdown (a loaded knee bent further than its target)
 becomes the next steps' end postures, and such errors add up over the steps; with "nominal" only the
 foot-placement offsets carry from step to step (so the swing hip pitch and roll integrate them), and
-alpha[0] still starts every step where the joints are.
+alpha[0] still starts every step where the joints are. Of the two hip rolls (r_left, r_right) of the
+carried posture, the mirror keeps the width w = (r_left - r_right) / 2 and flips the sideways lean
+(r_left + r_right) / 2, so the roll offsets add up in w (see below). `cfg.width_leak` removes that
+fraction of w at each swap: where each step's offset adds d to w, w settles at (1 - width_leak) d /
+(2 width_leak) instead of growing without bound. `cfg.lean_leak` does the same to the lean, which damps
+a lean that alternates from step to step.
 
 Mid-step velocities: v[k] is taken once per step, when tau first reaches 0.5; v[k-1] is rolled at that
 moment (not at the swap), which is equivalent. In the first step there is no v[k-1] and v[k] stands
@@ -163,6 +168,22 @@ def end_posture(state: ControllerState) -> jax.Array:
     return end.at[_placement_joints(1 - state.stance)].add(offset.astype(end.dtype))
 
 
+_HIP_ROLLS = jnp.array([symmetry.leg_motor_index(side, symmetry.HIP_ROLL) for side in (symmetry.LEFT, symmetry.RIGHT)])
+
+
+def _next_mirror_posture(cfg: ControllerConfig, state: ControllerState, q: jax.Array) -> jax.Array:
+    """step_mirror_q of the step after a swap: measured q, or the nominal end posture (hip rolls leaked)."""
+    if cfg.step_end_posture != "nominal":
+        return q
+    end = end_posture(state).astype(q.dtype)
+    if not (cfg.width_leak or cfg.lean_leak):
+        return end
+    roll_left, roll_right = end[_HIP_ROLLS[0]], end[_HIP_ROLLS[1]]
+    width, lean = 0.5 * (roll_left - roll_right), 0.5 * (roll_left + roll_right)  # the mirror keeps w, flips lean
+    width, lean = (1.0 - cfg.width_leak) * width, (1.0 - cfg.lean_leak) * lean
+    return end.at[_HIP_ROLLS].set(jnp.stack([lean + width, lean - width]))
+
+
 def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> ControllerState:
     """The state right after the legs swap roles at robot.time_s."""
     q, _ = _motor(robot)
@@ -172,7 +193,7 @@ def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> C
         stance=1 - state.stance,
         step_start_time_s=jnp.asarray(robot.time_s, state.step_start_time_s.dtype),
         step_start_q=q,
-        step_mirror_q=end_posture(state).astype(q.dtype) if cfg.step_end_posture == "nominal" else q,
+        step_mirror_q=_next_mirror_posture(cfg, state, q),
         step_count=state.step_count + 1,
         velocity_sum=jnp.zeros_like(state.velocity_sum),
         error_sum=jnp.zeros_like(state.error_sum),
