@@ -106,6 +106,7 @@ def test_resume_after_sigkill(tmp_path):
     ("es.sigmaa=0.1", "es.sigmaa"),
     ("env.control_dt_s=0.0007", "env.control_dt_s"),
     ("controller.lean_leak=1.0", "controller.lean_leak"),
+    ("controller.width_leak=0.1", "controller.width_leak"),  # the smoke preset's step ends are measured
 ])
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, override, key):
     completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), override, timeout=60)

@@ -202,6 +202,8 @@ class ControllerConfig:
         for name in ("width_leak", "lean_leak"):
             value = getattr(self, name)
             _check(0.0 <= value < 1.0, f"{prefix}.{name}", f"must be in [0, 1), got {value!r}")
+            _check(value == 0.0 or self.step_end_posture == "nominal", f"{prefix}.{name}",
+                   f"acts on the carried end posture, so it needs step_end_posture: nominal (got {self.step_end_posture!r})")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):

@@ -193,10 +193,11 @@ class Controller:
                 avg_velocity, avg_error = velocity_sum / num_samples, error_sum / num_samples
             if cfg.step_end_posture == "nominal":
                 step_mirror_q = self._end_posture(stance, step_mirror_q, state.foot_offset if mid_captured else np.zeros(2))
-                roll_left, roll_right = step_mirror_q[_HIP_ROLLS]
-                width = (1.0 - cfg.width_leak) * 0.5 * (roll_left - roll_right)
-                lean = (1.0 - cfg.lean_leak) * 0.5 * (roll_left + roll_right)
-                step_mirror_q[_HIP_ROLLS] = lean + width, lean - width
+                if cfg.width_leak or cfg.lean_leak:  # `hzd.controller._next_mirror_posture`
+                    roll_left, roll_right = step_mirror_q[_HIP_ROLLS]
+                    width = (1.0 - cfg.width_leak) * 0.5 * (roll_left - roll_right)
+                    lean = (1.0 - cfg.lean_leak) * 0.5 * (roll_left + roll_right)
+                    step_mirror_q[_HIP_ROLLS] = lean + width, lean - width
             else:
                 step_mirror_q = q
             stance, step_start_time_s, step_start_q = 1 - stance, time_s, q
