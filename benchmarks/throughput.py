@@ -146,7 +146,11 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     config = load_config(args, batch, args.episode_steps or 500)
     env = config.env
     compile_start = time.perf_counter()
-    backend = NativeBackend(config, batch, args.threads)  # as the trainer builds it
+    # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
+    backend = NativeBackend(config, batch, args.threads, tick="jax")
+    other_tick = "numba" if config.train.native_tick == "jax" else "jax"
+    compared = NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")
+    trainer = compared if config.train.native_tick == "numba" else backend  # as the trainer builds it
     pipelined = NativeBackend(config, batch, args.threads, model=backend.model, pipeline=True) if args.pipelined else None
     thetas = population(backend.task.policy, batch, config.es.sigma)
     keys = member_keys(batch)
@@ -169,6 +173,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     final_qpos = backend._qpos.copy()
     if pipelined is not None:
         pipelined.evaluate(thetas, keys)  # compiles the half-batch shapes
+    compared.evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
     compile_s = time.perf_counter() - compile_start
 
     def closed(b) -> int:
@@ -182,9 +187,11 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
                 break
             backend._ctrl[:] = ctrl
             backend._xfrc[:, pelvis, :3] = force
-            ids = np.flatnonzero(alive)
-            backend.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-            steps += ids.size * env.substeps
+            if alive.all():  # as NativeBackend._step: the whole batch without ids
+                backend.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            else:
+                backend.batch.step(ids=np.flatnonzero(alive), nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            steps += int(alive.sum()) * env.substeps
         return steps
 
     def raw() -> int:
@@ -201,7 +208,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     generation_steps = [0]
 
     def host_evaluate(keys_, population_):
-        result = backend.evaluate(population_, jnp.asarray(keys_))
+        result = trainer.evaluate(population_, jnp.asarray(keys_))
         generation_steps[0] += int(np.sum(result.length_steps))
         return np.asarray(es.fitness_from_returns(jnp.asarray(result.total_return))), {}
 
@@ -226,21 +233,24 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     if "replay" in args.measure:
         measures["replay"] = replay
     if "closed" in args.measure:
-        measures["closed"] = lambda: closed(backend)
+        measures["closed"] = lambda: closed(trainer)
+        measures[f"closed_{other_tick}"] = lambda: closed(backend if other_tick == "jax" else compared)
         if pipelined is not None:
             measures["closed_pipelined"] = lambda: closed(pipelined)
     if "generation" in args.measure:
         measures["generation"] = generations
     load_before, samples, rates = measure_all(measures, args.repeats)
-    result = backend.evaluate(thetas, keys)
+    result = trainer.evaluate(thetas, keys)
     row = {
         "backend": "native",
+        "native_tick": config.train.native_tick,
         "device": f"cpu: {cpu_name()} ({os.cpu_count()} cores)",
         "batch": batch,
         "threads": backend.batch.nthread,
         "raw_steps_per_s": rates.get("raw"),
         "replay_steps_per_s": rates.get("replay"),
         "closed_loop_steps_per_s": rates.get("closed"),
+        f"closed_loop_{other_tick}_tick_steps_per_s": rates.get(f"closed_{other_tick}"),
         "closed_loop_pipelined_steps_per_s": rates.get("closed_pipelined"),
         "generation_samples_per_s": rates.get("generation"),
         "replay_identical": replay_identical,
@@ -358,6 +368,10 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
 def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict:
     raw, closed = row.get("raw_steps_per_s"), row.get("closed_loop_steps_per_s")
     row["ratio"] = closed / raw if raw and closed else None
+    for tick in ("jax", "numba"):  # native: the tick the preset does not use, measured beside it
+        other = row.get(f"closed_loop_{tick}_tick_steps_per_s")
+        if other is not None:
+            row[f"ratio_{tick}_tick"] = other / raw if raw else None
     cpu = {name: median_cpu_us_per_step(s) for name, s in samples.items()}
     if row["backend"] == "native":
         replay = row.get("replay_steps_per_s")
@@ -383,13 +397,18 @@ def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = ("backend", "batch", "raw", "replay", "closed", "pipelined", "generation", "ratio", "ratio_replay", "compile s")
+    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "pipelined", "generation", "ratio",
+              "other ratio", "ratio_replay", "compile s")
     print(" | ".join(f"{h:>11}" for h in header))
     for row in rows:
-        cells = (row["backend"], str(row["batch"]), _fmt(row.get("raw_steps_per_s")), _fmt(row.get("replay_steps_per_s")),
-                 _fmt(row.get("closed_loop_steps_per_s")), _fmt(row.get("closed_loop_pipelined_steps_per_s")),
+        tick = row.get("native_tick", "-")
+        other = "numba" if tick == "jax" else "jax"
+        cells = (row["backend"], tick, str(row["batch"]), _fmt(row.get("raw_steps_per_s")),
+                 _fmt(row.get("replay_steps_per_s")), _fmt(row.get("closed_loop_steps_per_s")),
+                 _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")), _fmt(row.get("closed_loop_pipelined_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
-                 _fmt(row.get("ratio_replay"), digits=3), _fmt(row.get("compile_s"), digits=1))
+                 _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),
+                 _fmt(row.get("compile_s"), digits=1))
         print(" | ".join(f"{c:>11}" for c in cells), flush=True)
 
 

@@ -107,9 +107,11 @@ def test_resume_after_sigkill(tmp_path):
     ("env.control_dt_s=0.0007", "env.control_dt_s"),
     ("controller.lean_leak=1.0", "controller.lean_leak"),
     ("controller.width_leak=0.1", "controller.width_leak"),  # the smoke preset's step ends are measured
+    ("train.native_tick=cuda", "train.native_tick"),
+    ("train.native_tick=numba policy.hidden_sizes=[128]", "policy.hidden_sizes"),  # the numba tick's 64-unit cap
 ])
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, override, key):
-    completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), override, timeout=60)
+    completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), *override.split(), timeout=60)
     assert completed.returncode == 2
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0], completed.stderr

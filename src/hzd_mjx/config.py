@@ -133,6 +133,7 @@ class RewardConfig:
 
 STEP_END_POSTURES = ("measured", "nominal")
 LATERAL_DERIVATIVES = ("mid_step", "step_means")
+NATIVE_TICKS = ("jax", "numba")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,6 +300,10 @@ class TrainConfig:
     checkpoint_every: int = 10  # generations
     keep_checkpoints: int = 3
     num_threads: int = 0  # native backend threads; 0 = all cores
+    # The native backend's control tick: 'jax' (the task's jitted, vmapped tick, the reference) or 'numba' (the
+    # same tick compiled as one multi-threaded loop over the batch, `backends/native_kernel.py`: faster at
+    # every batch size; agrees with 'jax' to float32 rounding per tick, not bit for bit).
+    native_tick: str = "jax"
     init_params: str = ""  # optional warm start: a checkpoint or run directory of this project
 
     def check(self, prefix: str = "train") -> None:
@@ -307,6 +312,7 @@ class TrainConfig:
         _check(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
         _check(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
         _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
+        _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,6 +327,9 @@ class Config:
     def check(self) -> None:
         for field in dataclasses.fields(self):
             getattr(self, field.name).check(field.name)
+        if self.train.native_tick == "numba":  # backends/native_kernel.py keeps each layer's activations in 64 floats
+            _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
+                   "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -24,7 +24,8 @@ def make_backend(config: Config, name: str = "auto", num_envs: int | None = None
     if name == "native":
         from hzd_mjx.backends.native import NativeBackend
 
-        return NativeBackend(config, num_envs or config.es.population_size, config.train.num_threads, model)
+        return NativeBackend(config, num_envs or config.es.population_size, config.train.num_threads, model,
+                             tick=config.train.native_tick)
     if name == "mjx":
         from hzd_mjx.backends.mjx import MjxBackend
 

@@ -5,6 +5,13 @@ jitted, vmapped `Task.tick` on the simulations, write the servo controls and pus
 the simulations still alive for `substeps` physics steps. The PD law runs inside MuJoCo at every physics
 step (`robot.cassie.add_pd_actuators`), so Python is visited once per control tick, not per step.
 
+Two implementations of the tick (`tick`, the config's `train.native_tick`): "jax", the task's own tick
+(`task.core.Task.tick`, jitted and vmapped), the reference; "numba", `native_kernel`, the same equations
+compiled as one loop over the simulations on all cores, which reads MuJoCo's arrays and writes the controls in
+place. The numba tick costs a fraction of the JAX one (about 0.3 ms against 1.1 ms per tick for 128
+simulations here: benchmarks/RESULTS.md) and agrees with it to float32 rounding (tests/test_native_kernel.py).
+A recorder (evaluation, tests) needs the JAX task's carry, so a rollout with one always runs the JAX tick.
+
 Pipelining (`pipeline=True`, off by default; four or more simulations): the batch is split into two halves
 and the controller of one half runs on a worker thread while `Batch.step` (which releases the GIL) steps
 the other half, so that idle cores can run the controller during the physics. Every simulation sees the
@@ -53,6 +60,7 @@ class NativeBackend:
     num_threads: int = 0
     model: mujoco.MjModel | None = None  # default: the configured Cassie variant with PD servos
     pipeline: bool = False  # overlap the controller of one half-batch with the physics of the other (see above)
+    tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel`, the same tick as one compiled loop
 
     def __post_init__(self) -> None:
         if self.model is None:
@@ -90,6 +98,13 @@ class NativeBackend:
         self._layers = jax.jit(jax.vmap(task.policy.unravel))
         self._result = jax.jit(jax.vmap(task.result))
         self._worker: concurrent.futures.ThreadPoolExecutor | None = None
+        if self.tick not in ("jax", "numba"):
+            raise ValueError(f"native backend: tick must be 'jax' or 'numba', got {self.tick!r}")
+        self._kernel = None
+        if self.tick == "numba":
+            from hzd_mjx.backends import native_kernel
+
+            self._kernel = native_kernel.Kernel(native_kernel.make_spec(task, self.index.servo_ids), self.num_envs)
 
     # -----------------------------------------------------------------------------------------
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
@@ -124,19 +139,23 @@ class NativeBackend:
         else:
             qpos, qvel, carry, first_tick = start
             self.reset(qpos, qvel)
-        layers = self._layers(thetas)
         ticks = range(first_tick, first_tick + num_ticks)
+        if self._kernel is not None and recorder is None:
+            return self._finish(self._run_kernel(thetas, carry, episodes, ticks, inject))
+        layers = self._layers(thetas)
         if self.pipeline and self.num_envs >= 4 and recorder is None and inject is None:
             carry = self._run_pipelined(layers, carry, episodes, ticks)
         else:
             carry = self._run_plain(layers, carry, episodes, ticks, recorder, inject)
-        result = self._result(carry)
+        return self._finish(jax.tree.map(np.asarray, self._result(carry)))
+
+    def _finish(self, result: core.RolloutResult) -> core.RolloutResult:
         diverged = int(np.asarray(result.diverged).sum())
         if diverged:
             self.num_diverged += diverged
             warnings.warn(f"native backend: {diverged} rollout(s) diverged (NaN/inf or reset) and count as falls "
-                          f"with the worst return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=2)
-        return jax.tree.map(np.asarray, result)
+                          f"with the worst return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=3)
+        return result
 
     # -----------------------------------------------------------------------------------------
     def _finite(self, rows: slice, expected_time: float) -> np.ndarray:
@@ -152,9 +171,12 @@ class NativeBackend:
     def _step(self, rows: slice, alive: np.ndarray, expected_time: float) -> float:
         """Steps the live simulations of rows for one control period; returns the new expected time."""
         env = self.config.env
-        ids = rows.start + np.flatnonzero(alive)
-        if ids.size:
-            self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        if rows.start == 0 and rows.stop == self.num_envs and alive.all():  # the whole batch, as raw physics steps it
+            self.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        else:
+            ids = rows.start + np.flatnonzero(alive)
+            if ids.size:
+                self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
         expected_time += env.substeps * env.physics_dt_s
         self._time[rows][~alive] = expected_time  # resting simulations keep the shared clock
         return expected_time
@@ -179,6 +201,23 @@ class NativeBackend:
             self._apply(everyone, np.asarray(servo), np.asarray(force))
             expected_time = self._step(everyone, alive, expected_time)
         return carry
+
+    def _run_kernel(self, thetas, carry: core.Carry, episodes, ticks: range,
+                    inject: Callable[[int, "NativeBackend"], None] | None) -> core.RolloutResult:
+        """The plain loop with `native_kernel`'s tick: it reads the batch's arrays and writes the controls in place."""
+        everyone = slice(0, self.num_envs)
+        state = self._kernel.start(thetas, carry, episodes)
+        expected_time = 0.0
+        for tick in ticks:
+            if inject is not None:
+                inject(tick, self)
+            site_xpos, subtree_com = self._kinematics()  # copies, taken after the last step
+            alive = self._kernel.tick(state, tick, expected_time, self._qpos, self._qvel, self._time, site_xpos,
+                                      subtree_com, self._ctrl, self._xfrc)
+            if not alive.any():
+                break
+            expected_time = self._step(everyone, alive, expected_time)
+        return self._kernel.result(state, self.config.env.substeps)
 
     def _run_pipelined(self, layers, carry: core.Carry, episodes, ticks: range) -> core.Carry:
         """Two half-batches in lockstep: half B's controller runs on the worker thread while half A steps,

@@ -1,0 +1,154 @@
+"""The numba tick of the native backend (`backends/native_kernel.py`) against the JAX task tick it replaces.
+
+Tick by tick along real trajectories (each tick starts both from the JAX tick's previous state, so that no
+drift hides or excuses a difference): every controller state field, the totals, and the controls and push
+forces written to MuJoCo. Then whole rollouts through `NativeBackend.evaluate`, falls and a NaN included.
+Configurations cover the options the kernel branches on: measured and nominal step ends, leaks, the
+step-means lateral derivative, touchdown swaps, mirrored observations, command changes, pushes, step terms.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hzd_mjx import config as config_lib
+from hzd_mjx.backends import native_kernel
+from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.task import core
+
+NUM_ENVS = 6
+PUSHES = ["env.push_probability=1.0", "env.push_time_range_s=[0.05,0.2]", "env.push_force_range_N=[30,60]",
+          "env.command_resample_s=0.15", "reward.step_vx=0.1", "reward.step_vy=0.05", "reward.alive_bonus=0.02"]
+VARIANTS = {
+    "default": ["env.episode_steps=1200"],  # the paper's rates: 2 kHz physics, 1 kHz ticks; measured step ends
+    "walk_leaky": ["env.episode_steps=1200", "controller.width_leak=0.2", "controller.lean_leak=0.1",
+                   "controller.lateral_derivative=step_means", "policy.mirror_observation=true", *PUSHES],
+    "touchdown": ["env.episode_steps=1200", "controller.touchdown_swap=true", "controller.touchdown_height_m=0.05",
+                  *PUSHES],
+}
+PRESETS = {"default": None, "walk_leaky": "walk", "touchdown": "cpu"}
+
+
+def _config(name: str) -> config_lib.Config:
+    return config_lib.load_config(PRESETS[name], [*VARIANTS[name], f"es.population_size={NUM_ENVS}"])
+
+
+def _population(backend: NativeBackend, sigma: float = 0.3) -> np.ndarray:
+    """A wide population around a fresh initialisation, so that some robots fall within the episode."""
+    policy = backend.task.policy
+    mean = np.asarray(policy.init(jax.random.PRNGKey(3)))
+    noise = np.asarray(jax.random.normal(jax.random.PRNGKey(4), (NUM_ENVS, policy.num_params)))
+    return (mean + sigma * noise * np.asarray(policy.noise_scale(5.0))).astype(np.float32)
+
+
+@pytest.fixture(scope="module", params=sorted(VARIANTS))
+def variant(request):
+    config = _config(request.param)
+    reference = NativeBackend(config, NUM_ENVS, 1)
+    numba_backend = NativeBackend(config, NUM_ENVS, 1, model=reference.model, tick="numba")
+    return request.param, config, reference, numba_backend, _population(reference)
+
+
+def _expected(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
+    return native_kernel.pack_carry(jax.tree.map(np.asarray, carry))
+
+
+def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
+    name, config, ref, numba_backend, thetas = variant
+    kernel = numba_backend._kernel
+    keys = jax.random.split(jax.random.PRNGKey(7), NUM_ENVS)
+    episodes = ref._episodes(keys)
+    ref.reset(np.asarray(ref._initial_qpos(episodes), np.float64))
+    site_xpos, subtree_com = ref._kinematics()
+    carry = ref._start(jnp.asarray(thetas), episodes, ref._qpos, ref._qvel, site_xpos, subtree_com)
+    layers = ref._layers(jnp.asarray(thetas))
+    everyone = slice(0, NUM_ENVS)
+    ctrl, xfrc = np.zeros_like(ref._ctrl), np.zeros_like(ref._xfrc)
+    expected_time, swaps, falls, captures = 0.0, 0, 0, 0
+    for tick in range(config.env.num_ticks):
+        state = kernel.start(thetas, carry, episodes)  # the JAX tick's state before this tick
+        site_xpos, subtree_com = ref._kinematics()
+        alive = kernel.tick(state, tick, expected_time, ref._qpos, ref._qvel, ref._time, site_xpos, subtree_com,
+                            ctrl, xfrc).copy()
+        finite = ref._finite(everyone, expected_time)
+        new_carry, servo, force = ref._tick(np.int32(tick), layers, carry, episodes, ref._qpos, ref._qvel, site_xpos,
+                                            subtree_com, finite)
+        fs, ist = _expected(new_carry)
+        # A robot that has ended keeps its totals; the JAX tick still advances its controller, which nothing
+        # reads, and the kernel does not: compare the controller state of the robots that were alive.
+        was = np.asarray(carry.alive)
+        totals = [native_kernel.I_ALIVE, native_kernel.I_NUM_TICKS, native_kernel.I_DIVERGED]
+        np.testing.assert_array_equal(state.ist[:, totals], ist[:, totals], err_msg=f"{name}: totals at tick {tick}")
+        np.testing.assert_array_equal(state.ist[was], ist[was], err_msg=f"{name}: int state at tick {tick}")
+        np.testing.assert_allclose(state.fs[:, native_kernel.F_TOTAL:], fs[:, native_kernel.F_TOTAL:], rtol=2e-4,
+                                   atol=2e-4, err_msg=f"{name}: reward totals at tick {tick}")
+        np.testing.assert_allclose(state.fs[was], fs[was], rtol=2e-4, atol=2e-4,
+                                   err_msg=f"{name}: float state at tick {tick}")
+        np.testing.assert_array_equal(alive, np.asarray(new_carry.alive))
+        servo, force = np.asarray(servo), np.asarray(force)
+        for row, ids in enumerate(ref.index.servo_ids):
+            np.testing.assert_allclose(ctrl[:, ids], servo[:, row], rtol=2e-4, atol=5e-3,
+                                       err_msg=f"{name}: servo row {row} at tick {tick}")
+        np.testing.assert_allclose(xfrc[:, ref.index.layout.pelvis_body, :3], force, rtol=1e-6, atol=1e-6)
+        swaps += int((ist[:, native_kernel.I_STEP_COUNT] > _expected(carry)[1][:, native_kernel.I_STEP_COUNT]).sum())
+        captures += int((ist[:, native_kernel.I_MID_CAPTURED] > _expected(carry)[1][:, native_kernel.I_MID_CAPTURED]).sum())
+        falls += int((np.asarray(carry.alive) & ~np.asarray(new_carry.alive)).sum())
+        carry = new_carry
+        if not alive.any():
+            break
+        ref._apply(everyone, servo, force)
+        expected_time = ref._step(everyone, alive, expected_time)
+    # The trajectories exercised what they were meant to.
+    assert swaps >= NUM_ENVS and captures >= 1, (swaps, captures)  # touchdown swaps often come before mid-step
+    assert falls >= 1 or name == "default", "no robot fell: termination was not compared"
+
+
+def test_rollouts_agree_with_the_jax_backend(variant):
+    name, config, ref, numba_backend, thetas = variant
+    keys = jax.random.split(jax.random.PRNGKey(11), NUM_ENVS)
+    expected = ref.evaluate(thetas, keys)
+    got = numba_backend.evaluate(thetas, keys)
+    np.testing.assert_array_equal(got.diverged, expected.diverged)
+    # Float32 against float64 over hundreds of ticks: a fall may come one tick apart, not more.
+    assert np.all(np.abs(got.length_steps - expected.length_steps) <= config.env.substeps), (got.length_steps,
+                                                                                              expected.length_steps)
+    np.testing.assert_allclose(got.total_return, expected.total_return, rtol=5e-3)
+    np.testing.assert_allclose(got.terms, expected.terms, rtol=5e-3, atol=1e-4)
+    assert got.length_steps.min() < config.env.episode_steps or name == "default"  # some fell...
+    assert got.length_steps.max() > 100 * config.env.substeps  # ...and some walked a while
+
+
+def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
+    config = _config("default")
+    backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
+    thetas = _population(backend, sigma=0.03)
+    keys = jax.random.split(jax.random.PRNGKey(5), NUM_ENVS)
+    clean = backend.evaluate(thetas, keys)
+
+    def inject(tick, b):
+        if tick == 40:
+            b.batch.bind("qpos")[2, 9] = np.nan
+
+    episodes = backend._episodes(keys)
+    with pytest.warns(RuntimeWarning, match="diverged"):
+        corrupted = backend.rollout(thetas, episodes, inject=inject)
+    assert bool(corrupted.diverged[2]) and corrupted.total_return[2] == core.WORST_RETURN
+    assert corrupted.length_steps[2] <= 40 * config.env.substeps
+    others = [0, 1, 3, 4, 5]
+    np.testing.assert_array_equal(corrupted.total_return[others], clean.total_return[others])
+    assert not corrupted.diverged[others].any()
+
+
+def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
+    config = _config("default").__class__()  # defaults
+    backend = NativeBackend(config, 2, 1, tick="numba")
+    thetas = np.stack([np.asarray(backend.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
+    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(0), 2))
+    seen = []
+    backend.rollout(thetas, episodes, num_ticks=3, recorder=lambda tick, t, batch, carry: seen.append(carry))
+    assert len(seen) == 3 and isinstance(seen[0], core.Carry)  # the recorder saw the JAX task's carries
+    with pytest.raises(ValueError, match="tick must be 'jax' or 'numba'"):
+        NativeBackend(config, 2, 1, model=backend.model, tick="cuda")
