@@ -11,14 +11,16 @@ For each backend and batch size, in one process, with the same model, timestep a
   replay       (native) the closed loop's own controls replayed with no controller: the same `Batch.step`
                calls on the same simulations, so the same physics work, bit for bit (checked).
   closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
-               native, as the trainer builds the backend, and with --pipelined also `pipeline=True`; the
-               jitted `rollout_fn` on MJX).
+               native, as the trainer builds the backend, with the preset's `train.native_tick`, and beside it
+               the other tick, reported as `closed_loop_<tick>_tick_steps_per_s`; with --pipelined also
+               `pipeline=True`; the jitted `rollout_fn` on MJX).
   generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
 Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
 simulations still alive (what training gets); a native simulation that falls is stepped no more, an MJX
 one is frozen but still computed (`mjx_steps_computed_per_s` counts those). The policies are an ES
 population around a fresh initialisation (sigma from the config), which mostly survives short episodes:
-`alive_fraction` reports how much. ratio = closed / raw; ratio_replay = closed / replay.
+`alive_fraction` reports how much. ratio = closed / raw; ratio_replay = closed / replay (ratios of the
+medians); ratio_paired and ratio_replay_paired: the median of the per-repeat ratios.
 
 Each figure is the median of --repeats runs, interleaved so that the measurements of one repeat share the
 machine's load; `loadavg` is recorded because other processes may share the CPU. Compile times are
@@ -368,6 +370,12 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
 def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict:
     raw, closed = row.get("raw_steps_per_s"), row.get("closed_loop_steps_per_s")
     row["ratio"] = closed / raw if raw and closed else None
+    # The same ratio per repeat (the measures of one repeat run back to back), then the median: robust to the
+    # machine's speed drifting between repeats, which moves the medians of raw and closed separately.
+    for name, reference in (("ratio_paired", "raw"), ("ratio_replay_paired", "replay")):
+        if "closed" in samples and reference in samples:
+            row[name] = statistics.median((n_c / w_c) / (n_r / w_r) for (n_c, w_c, _), (n_r, w_r, _)
+                                          in zip(samples["closed"], samples[reference]))
     for tick in ("jax", "numba"):  # native: the tick the preset does not use, measured beside it
         other = row.get(f"closed_loop_{tick}_tick_steps_per_s")
         if other is not None:

@@ -71,8 +71,10 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     for tick in range(config.env.num_ticks):
         state = kernel.start(thetas, carry, episodes)  # the JAX tick's state before this tick
         site_xpos, subtree_com = ref._kinematics()
-        alive = kernel.tick(state, tick, expected_time, ref._qpos, ref._qvel, ref._time, site_xpos, subtree_com,
-                            ctrl, xfrc).copy()
+        alive, num_alive = kernel.tick(state, tick, expected_time, ref._qpos, ref._qvel, ref._time, site_xpos,
+                                       subtree_com, ctrl, xfrc)
+        alive = alive.copy()
+        assert num_alive == alive.sum()
         finite = ref._finite(everyone, expected_time)
         new_carry, servo, force = ref._tick(np.int32(tick), layers, carry, episodes, ref._qpos, ref._qvel, site_xpos,
                                             subtree_com, finite)

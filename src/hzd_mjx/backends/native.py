@@ -168,17 +168,19 @@ class NativeBackend:
         self._ctrl[rows][:, self.index.servo_ids] = servo
         self._xfrc[rows, self.index.layout.pelvis_body, :3] = force
 
-    def _step(self, rows: slice, alive: np.ndarray, expected_time: float) -> float:
+    def _step(self, rows: slice, alive: np.ndarray, expected_time: float, all_alive: bool | None = None) -> float:
         """Steps the live simulations of rows for one control period; returns the new expected time."""
         env = self.config.env
-        if rows.start == 0 and rows.stop == self.num_envs and alive.all():  # the whole batch, as raw physics steps it
+        all_alive = bool(alive.all()) if all_alive is None else all_alive
+        if all_alive and rows.start == 0 and rows.stop == self.num_envs:  # the whole batch, as raw physics steps it
             self.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
         else:
             ids = rows.start + np.flatnonzero(alive)
             if ids.size:
                 self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
         expected_time += env.substeps * env.physics_dt_s
-        self._time[rows][~alive] = expected_time  # resting simulations keep the shared clock
+        if not all_alive:
+            self._time[rows][~alive] = expected_time  # resting simulations keep the shared clock
         return expected_time
 
     def _run_plain(self, layers, carry: core.Carry, episodes, ticks: range, recorder: Recorder | None,
@@ -212,11 +214,11 @@ class NativeBackend:
             if inject is not None:
                 inject(tick, self)
             site_xpos, subtree_com = self._kinematics()  # copies, taken after the last step
-            alive = self._kernel.tick(state, tick, expected_time, self._qpos, self._qvel, self._time, site_xpos,
-                                      subtree_com, self._ctrl, self._xfrc)
-            if not alive.any():
+            alive, num_alive = self._kernel.tick(state, tick, expected_time, self._qpos, self._qvel, self._time,
+                                                 site_xpos, subtree_com, self._ctrl, self._xfrc)
+            if not num_alive:
                 break
-            expected_time = self._step(everyone, alive, expected_time)
+            expected_time = self._step(everyone, alive, expected_time, num_alive == self.num_envs)
         return self._kernel.result(state, self.config.env.substeps)
 
     def _run_pipelined(self, layers, carry: core.Carry, episodes, ticks: range) -> core.Carry:

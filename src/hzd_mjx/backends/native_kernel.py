@@ -211,21 +211,22 @@ class Kernel:
         return RolloutState(np.ascontiguousarray(np.asarray(thetas, np.float32)), fs, ist, episode_arrays(episodes))
 
     def tick(self, state: RolloutState, tick: int, expected_time: float, qpos, qvel, time, site_xpos, subtree_com,
-             ctrl, xfrc) -> np.ndarray:
-        """One control tick of every simulation: updates state, writes ctrl and xfrc; returns alive (N,) bool."""
+             ctrl, xfrc) -> tuple[np.ndarray, int]:
+        """One control tick of every simulation: updates state, writes ctrl and xfrc; returns (alive (N,) bool,
+        how many are alive)."""
         spec = self.spec
-        _tick(tick, expected_time, state.thetas, state.fs, state.ist, *state.episode, qpos, qvel, time, site_xpos,
+        num_alive = _tick(tick, expected_time, state.thetas, state.fs, state.ist, *state.episode, qpos, qvel, time, site_xpos,
               subtree_com, ctrl, xfrc, self.alive, self.scratch, spec.fconst, spec.iconst,
               spec.joint_qpos, spec.joint_qvel, spec.foot_sites, spec.servo_ids, spec.torque_limit, spec.kp,
               spec.input_low, spec.input_range, spec.output_low, spec.output_range, spec.weights, spec.layer_sizes,
               spec.bias_offset, spec.kernel_offset)
-        return self.alive
+        return self.alive, num_alive
 
     def result(self, state: RolloutState, substeps: int) -> core.RolloutResult:
         return unpack_result(state.fs, state.ist, substeps)
 
 
-SCRATCH = 169  # float64 scratch per simulation
+SCRATCH = 181  # float64 scratch per simulation
 
 
 # ---------------------------------------------------------------------------------------------
@@ -286,6 +287,7 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
     n_env = thetas.shape[0]
     dt, t_step = fc[C_DT], fc[C_STEP_TIME]
     pelvis = ic[K_PELVIS_BODY]
+    num_alive = 0
     for b in numba.prange(n_env):
         w = scratch[b]
         jq, jdq = w[0:14], w[14:28]
@@ -444,13 +446,16 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
         for j in range(4):  # swap_roles: [st, sw] -> [F sw, F st]
             alpha[6 * j + 5] = _FLIP[j] * role2[4 + j]
             alpha[6 * (4 + j) + 5] = _FLIP[j] * role2[j]
-        one_minus = 1.0 - tau
+        powers, rest = w[169:175], w[175:181]  # tau**k and (1 - tau)**k, k = 0..5 (0**0 = 1)
+        powers[0], rest[0] = 1.0, 1.0
+        for k in range(1, 6):
+            powers[k], rest[k] = powers[k - 1] * tau, rest[k - 1] * (1.0 - tau)
         for r in range(8):
             value, rate = 0.0, 0.0
             for k in range(6):
-                value += alpha[6 * r + k] * (_BINOM5[k] * tau**k * one_minus ** (5 - k))
+                value += alpha[6 * r + k] * (_BINOM5[k] * powers[k] * rest[5 - k])
             for k in range(5):
-                rate += (5.0 * (alpha[6 * r + k + 1] - alpha[6 * r + k])) * (_BINOM4[k] * tau**k * one_minus ** (4 - k))
+                rate += (5.0 * (alpha[6 * r + k + 1] - alpha[6 * r + k])) * (_BINOM4[k] * powers[k] * rest[4 - k])
             role[r], role2[r] = value, rate / t_step
         # Eq. (8): swing ankle level; the stance ankle passive.
         chain_q, chain_dq = 0.0, 0.0
@@ -533,3 +538,6 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
             ist[b, I_NUM_TICKS] += 1
         ist[b, I_ALIVE] = 1 if alive else 0
         alive_out[b] = alive
+        if alive:
+            num_alive += 1
+    return num_alive
