@@ -413,7 +413,8 @@ def print_table(rows: list[dict]) -> None:
         other = "numba" if tick == "jax" else "jax"
         cells = (row["backend"], tick, str(row["batch"]), _fmt(row.get("raw_steps_per_s")),
                  _fmt(row.get("replay_steps_per_s")), _fmt(row.get("closed_loop_steps_per_s")),
-                 _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")), _fmt(row.get("closed_loop_pipelined_steps_per_s")),
+                 _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")),
+                 _fmt(row.get("closed_loop_pipelined_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),
                  _fmt(row.get("compile_s"), digits=1))

@@ -8,7 +8,7 @@ env:
   solver_iterations: 4
   ls_iterations: 8
 es:
-  population_size: 256        # the native batch that measures best here (benchmarks/RESULTS.md)
+  population_size: 256        # one native batch of 256 (rates at 64 to 256: benchmarks/RESULTS.md)
   sigma: 0.03
   learning_rate: 0.02
 train:

@@ -95,8 +95,9 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
             np.testing.assert_allclose(ctrl[:, ids], servo[:, row], rtol=2e-4, atol=5e-3,
                                        err_msg=f"{name}: servo row {row} at tick {tick}")
         np.testing.assert_allclose(xfrc[:, ref.index.layout.pelvis_body, :3], force, rtol=1e-6, atol=1e-6)
-        swaps += int((ist[:, native_kernel.I_STEP_COUNT] > _expected(carry)[1][:, native_kernel.I_STEP_COUNT]).sum())
-        captures += int((ist[:, native_kernel.I_MID_CAPTURED] > _expected(carry)[1][:, native_kernel.I_MID_CAPTURED]).sum())
+        before = _expected(carry)[1]
+        swaps += int((ist[:, native_kernel.I_STEP_COUNT] > before[:, native_kernel.I_STEP_COUNT]).sum())
+        captures += int((ist[:, native_kernel.I_MID_CAPTURED] > before[:, native_kernel.I_MID_CAPTURED]).sum())
         falls += int((np.asarray(carry.alive) & ~np.asarray(new_carry.alive)).sum())
         carry = new_carry
         if not alive.any():

@@ -15,7 +15,8 @@ import json
 import pathlib
 import sys
 
-PACKAGES = ("hzd_mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numpy")
+PACKAGES = ("hzd_mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numba",
+            "numpy")
 
 
 def model_section(variant: str, timestep: float) -> dict:

@@ -5,13 +5,13 @@ equations in the same order (observation, Eq. 15 termination, the HZD controller
 scores, the reward terms and totals, servo controls and push forces), one simulation per loop iteration,
 split over the cores. Why: at the native batch sizes the XLA tick is about 100 small kernels with a fixed
 cost of about 0.3 ms per call and about 2 us per simulation on one core, which leaves the physics threads
-waiting for a fifth of the time (benchmarks/RESULTS.md); this loop reads MuJoCo's arrays in place and
+waiting for 25 to 40 % of the time (benchmarks/RESULTS.md); this loop reads MuJoCo's arrays in place and
 writes the controls straight into them.
 
 It computes in float64 (the policy network in float32, as the JAX one), the JAX tick in float32, so the two
 agree to float32 rounding per tick, not bit for bit (tests/test_native_kernel.py checks every output and
-the rollout totals). The controller state lives in two packed arrays, `FloatState` columns and `IntState`
-columns below; `pack_carry` and `unpack_result` convert from and to the JAX task's structs.
+the rollout totals). The controller state lives in two packed arrays (the F_* and I_* columns below);
+`pack_carry` and `unpack_result` convert from and to the JAX task's structs.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ I_STANCE, I_STEP_COUNT, I_MID_CAPTURED, I_ALIVE, I_NUM_TICKS, I_DIVERGED, I_SIZE
  C_HEIGHT_TARGET, C_TORQUE_SCALE, C_COM_SCALE, C_ORIENTATION_SCALE, C_ANGVEL_SCALE, C_FOOT_DISTANCE_TARGET,
  C_FOOT_DISTANCE_SCALE, C_STEP_VELOCITY_SCALE, C_ALIVE_BONUS, C_SIZE) = range(25)
 # Flags and indices, int64 vector `iconst`.
-(K_TOUCHDOWN_SWAP, K_NOMINAL, K_LEAK, K_STEP_MEANS, K_MIRROR_OBS, K_PELVIS_BODY, K_NUM_LAYERS, K_SIZE) = range(8)
+(K_TOUCHDOWN_SWAP, K_NOMINAL, K_LEAK, K_STEP_MEANS, K_MIRROR_OBS, K_PELVIS_BODY, K_SIZE) = range(7)
 
 _L = symmetry.NUM_LEG_MOTORS  # 5
 _NUM_LEG_JOINTS = len(symmetry.LEG_JOINTS)  # 7
@@ -69,7 +69,7 @@ _FLIP = np.asarray(symmetry.MIRROR_SIGNS, np.float64)  # per leg motor: roll and
 _OBS_SIGNS = np.asarray(MIRROR_SIGNS, np.float64)
 _BINOM5 = np.array([math.comb(5, k) for k in range(6)], np.float64)
 _BINOM4 = np.array([math.comb(4, k) for k in range(5)], np.float64)
-_MAX_WIDTH = 64  # scratch per layer: inputs and outputs of the widest layer fit twice
+_MAX_WIDTH = 64  # units of the widest layer the network's activations hold (Config.check enforces it)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,14 +112,15 @@ def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
     if max(hidden, default=0) > _MAX_WIDTH:  # Config.check says so first, naming the key
         raise ValueError(f"native numba tick: policy.hidden_sizes {hidden} exceed {_MAX_WIDTH} units per layer")
     iconst = np.array([ctl.touchdown_swap, ctl.step_end_posture == "nominal", bool(ctl.width_leak or ctl.lean_leak),
-                       ctl.lateral_derivative == "step_means", cfg.policy.mirror_observation, task.layout.pelvis_body,
-                       len(hidden) + 1], np.int64)
+                       ctl.lateral_derivative == "step_means", cfg.policy.mirror_observation, task.layout.pelvis_body],
+                      np.int64)
     bias_offset, kernel_offset = _layer_offsets(task.policy)
     low, high = input_ranges(cfg.policy)
     out_low, out_high = output_bounds(ctl)
     return KernelSpec(
         fconst=fconst, iconst=iconst,
-        joint_qpos=np.asarray(task.layout.joint_qpos, np.int64), joint_qvel=np.asarray(task.layout.joint_qvel, np.int64),
+        joint_qpos=np.asarray(task.layout.joint_qpos, np.int64),
+        joint_qvel=np.asarray(task.layout.joint_qvel, np.int64),
         foot_sites=np.asarray(task.layout.foot_sites, np.int64), servo_ids=np.ascontiguousarray(servo_ids, np.int64),
         torque_limit=np.asarray(task.layout.motor_torque_limit, np.float64),
         kp=np.tile(np.asarray(ctl.kp, np.float64), 2), input_low=low, input_range=high - low,
@@ -215,11 +216,12 @@ class Kernel:
         """One control tick of every simulation: updates state, writes ctrl and xfrc; returns (alive (N,) bool,
         how many are alive)."""
         spec = self.spec
-        num_alive = _tick(tick, expected_time, state.thetas, state.fs, state.ist, *state.episode, qpos, qvel, time, site_xpos,
-              subtree_com, ctrl, xfrc, self.alive, self.scratch, spec.fconst, spec.iconst,
-              spec.joint_qpos, spec.joint_qvel, spec.foot_sites, spec.servo_ids, spec.torque_limit, spec.kp,
-              spec.input_low, spec.input_range, spec.output_low, spec.output_range, spec.weights, spec.layer_sizes,
-              spec.bias_offset, spec.kernel_offset)
+        num_alive = _tick(
+            tick, expected_time, state.thetas, state.fs, state.ist, *state.episode, qpos, qvel, time, site_xpos,
+            subtree_com, ctrl, xfrc, self.alive, self.scratch, spec.fconst, spec.iconst, spec.joint_qpos,
+            spec.joint_qvel, spec.foot_sites, spec.servo_ids, spec.torque_limit, spec.kp, spec.input_low,
+            spec.input_range, spec.output_low, spec.output_range, spec.weights, spec.layer_sizes, spec.bias_offset,
+            spec.kernel_offset)
         return self.alive, num_alive
 
     def result(self, state: RolloutState, substeps: int) -> core.RolloutResult:
@@ -297,7 +299,8 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
         raw, outputs = w[112:124], w[124:169]  # policy inputs (12), decoded outputs (45)
         terms = w[48:58]  # the reward terms, after role and role2 are done with
 
-        # ---- The robot, sanitised (task.core._sanitise), and the backend's finite check.
+        # ---- The backend's finite check; a diverged or ended robot is not computed (the JAX tick computes it
+        # on zeros, task.core._sanitise, and discards it). Kinematics are read as nan_to_num does.
         finite = abs(sim_time[b] - expected_time) < 0.5 * fc[C_PHYSICS_DT]
         for i in range(qpos.shape[1]):
             finite = finite and math.isfinite(qpos[b, i])
@@ -316,7 +319,7 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
                 xfrc[b, pelvis, j] = 0.0
             continue
         t = np.float64(np.float32(tick) * np.float32(dt))  # the JAX tick's float32 clock
-        px, py, pz = qpos[b, 0], qpos[b, 1], qpos[b, 2]
+        pz = qpos[b, 2]
         qw, qx, qy, qz = qpos[b, 3], qpos[b, 4], qpos[b, 5], qpos[b, 6]
         lvx, lvy = qvel[b, 0], qvel[b, 1]
         wx, wy, wz = qvel[b, 3], qvel[b, 4], qvel[b, 5]
@@ -326,8 +329,9 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
         for k in range(10):
             q[k] = jq[_MOTORS[k]]
             dq[k] = jdq[_MOTORS[k]]
-        f0x, f0y, f0z = _finite(site_xpos[b, foot_sites[0], 0]), _finite(site_xpos[b, foot_sites[0], 1]), _finite(site_xpos[b, foot_sites[0], 2])
-        f1x, f1y, f1z = _finite(site_xpos[b, foot_sites[1], 0]), _finite(site_xpos[b, foot_sites[1], 1]), _finite(site_xpos[b, foot_sites[1], 2])
+        s0, s1 = foot_sites[0], foot_sites[1]
+        f0x, f0y, f0z = _finite(site_xpos[b, s0, 0]), _finite(site_xpos[b, s0, 1]), _finite(site_xpos[b, s0, 2])
+        f1x, f1y, f1z = _finite(site_xpos[b, s1, 0]), _finite(site_xpos[b, s1, 1]), _finite(site_xpos[b, s1, 2])
         comx, comy = _finite(subtree_com[b, pelvis, 0]), _finite(subtree_com[b, pelvis, 1])
 
         # ---- Frames (hzd.frames), the command (episode.command_at), termination (Eq. 15).
@@ -376,7 +380,8 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
                     row[F_MIRROR_Q + swing * _L + symmetry.HIP_PITCH] += row[F_FOOT_OFFSET]
                     row[F_MIRROR_Q + swing * _L + symmetry.HIP_ROLL] += row[F_FOOT_OFFSET + 1]
                 if ic[K_LEAK] != 0:
-                    roll_left, roll_right = row[F_MIRROR_Q + symmetry.HIP_ROLL], row[F_MIRROR_Q + _L + symmetry.HIP_ROLL]
+                    roll_left = row[F_MIRROR_Q + symmetry.HIP_ROLL]
+                    roll_right = row[F_MIRROR_Q + _L + symmetry.HIP_ROLL]
                     width = (1.0 - fc[C_WIDTH_LEAK]) * (0.5 * (roll_left - roll_right))
                     lean = (1.0 - fc[C_LEAN_LEAK]) * (0.5 * (roll_left + roll_right))
                     row[F_MIRROR_Q + symmetry.HIP_ROLL] = lean + width
