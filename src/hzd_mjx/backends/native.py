@@ -60,7 +60,7 @@ class NativeBackend:
     num_threads: int = 0
     model: mujoco.MjModel | None = None  # default: the configured Cassie variant with PD servos
     pipeline: bool = False  # overlap the controller of one half-batch with the physics of the other (see above)
-    tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel`, the same tick as one compiled loop
+    tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel` (then `pipeline` is not used)
 
     def __post_init__(self) -> None:
         if self.model is None:
