@@ -150,9 +150,9 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     compile_start = time.perf_counter()
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
     backend = NativeBackend(config, batch, args.threads, tick="jax")
+    by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
+    trainer = by_tick[config.train.native_tick]  # as the trainer builds it
     other_tick = "numba" if config.train.native_tick == "jax" else "jax"
-    compared = NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")
-    trainer = compared if config.train.native_tick == "numba" else backend  # as the trainer builds it
     pipelined = NativeBackend(config, batch, args.threads, model=backend.model, pipeline=True) if args.pipelined else None
     thetas = population(backend.task.policy, batch, config.es.sigma)
     keys = member_keys(batch)
@@ -175,7 +175,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     final_qpos = backend._qpos.copy()
     if pipelined is not None:
         pipelined.evaluate(thetas, keys)  # compiles the half-batch shapes
-    compared.evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
+    by_tick["numba"].evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
     compile_s = time.perf_counter() - compile_start
 
     def closed(b) -> int:
@@ -236,7 +236,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         measures["replay"] = replay
     if "closed" in args.measure:
         measures["closed"] = lambda: closed(trainer)
-        measures[f"closed_{other_tick}"] = lambda: closed(backend if other_tick == "jax" else compared)
+        measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
         if pipelined is not None:
             measures["closed_pipelined"] = lambda: closed(pipelined)
     if "generation" in args.measure:

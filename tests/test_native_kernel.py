@@ -146,7 +146,7 @@ def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
 
 
 def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
-    config = _config("default").__class__()  # defaults
+    config = config_lib.Config()  # the package defaults
     backend = NativeBackend(config, 2, 1, tick="numba")
     thetas = np.stack([np.asarray(backend.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
     episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(0), 2))

@@ -72,10 +72,9 @@ def make_mlp(policy: policy_lib.Policy, theta: np.ndarray) -> MLP:
     theta = np.asarray(theta)
     if theta.shape != (policy.num_params,):
         raise ValueError(f"export: expected theta of shape ({policy.num_params},), got {theta.shape}")
-    layers = policy.unravel(theta)["params"]
-    names = sorted(layers, key=lambda name: int(name.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...
+    layers = policy_lib.dense_layers(policy.unravel(theta))
     as64 = lambda x: np.ascontiguousarray(np.asarray(x, np.float64))  # noqa: E731
-    return MLP(tuple(as64(layers[n]["kernel"]) for n in names), tuple(as64(layers[n]["bias"]) for n in names))
+    return MLP(tuple(as64(layer["kernel"]) for layer in layers), tuple(as64(layer["bias"]) for layer in layers))
 
 
 # ---------------------------------------------------------------------------------------------

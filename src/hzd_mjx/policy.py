@@ -110,6 +110,12 @@ class Policy:
         return self.module.apply(self.unravel(theta), obs)
 
 
+def dense_layers(tree: dict) -> list[dict]:
+    """The Dense layers of a parameter tree from `Policy.unravel`, input layer first (Dense_0, Dense_1, ...)."""
+    layers = tree["params"]
+    return [layers[name] for name in sorted(layers, key=lambda name: int(name.rsplit("_", 1)[1]))]
+
+
 def make_policy(cfg: PolicyConfig) -> Policy:
     """Builds the network for `cfg` (shapes only; no parameters are kept)."""
     cfg.check()

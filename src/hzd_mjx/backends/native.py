@@ -44,7 +44,7 @@ import mujoco
 import mujoco.batch
 
 from hzd_mjx.backends import common
-from hzd_mjx.config import Config
+from hzd_mjx.config import NATIVE_TICKS, Config
 from hzd_mjx.task import core, episode as episode_lib
 
 # Called after every tick with (tick index, time_s, batch, carry): recording for evaluation and tests.
@@ -98,7 +98,7 @@ class NativeBackend:
         self._layers = jax.jit(jax.vmap(task.policy.unravel))
         self._result = jax.jit(jax.vmap(task.result))
         self._worker: concurrent.futures.ThreadPoolExecutor | None = None
-        if self.tick not in ("jax", "numba"):
+        if self.tick not in NATIVE_TICKS:
             raise ValueError(f"native backend: tick must be 'jax' or 'numba', got {self.tick!r}")
         self._kernel = None
         if self.tick == "numba":

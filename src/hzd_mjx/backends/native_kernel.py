@@ -30,7 +30,7 @@ import numpy as np
 from hzd_mjx.config import Config
 from hzd_mjx.hzd import symmetry
 from hzd_mjx.hzd.params import NUM_ALPHA_OUTPUTS, NUM_FREE_COEFFS, NUM_KD, NUM_KFP, output_bounds
-from hzd_mjx.policy import MIRROR_SIGNS, Policy, input_ranges
+from hzd_mjx.policy import MIRROR_SIGNS, Policy, dense_layers, input_ranges
 from hzd_mjx.task import core
 from hzd_mjx.task import reward as reward_lib
 
@@ -133,14 +133,13 @@ def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
 
 def _layer_offsets(policy: Policy) -> tuple[np.ndarray, np.ndarray]:
     """Where each Dense layer's bias and kernel start in the flat parameter vector (`policy.unravel`)."""
-    layers = policy.unravel(np.arange(policy.num_params, dtype=np.float64))["params"]
-    names = sorted(layers, key=lambda name: int(name.rsplit("_", 1)[1]))
-    bias = np.array([int(layers[n]["bias"][0]) for n in names], np.int64)
-    kernel = np.array([int(layers[n]["kernel"][0, 0]) for n in names], np.int64)
-    for n, k in zip(names, kernel):  # row-major and contiguous, as the kernel reads them
-        expected = k + np.arange(layers[n]["kernel"].size).reshape(layers[n]["kernel"].shape)
-        if not np.array_equal(np.asarray(layers[n]["kernel"], np.int64), expected):
-            raise RuntimeError(f"native numba tick: layer {n}'s kernel is not row-major in the flat parameters")
+    layers = dense_layers(policy.unravel(np.arange(policy.num_params, dtype=np.float64)))
+    bias = np.array([int(layer["bias"][0]) for layer in layers], np.int64)
+    kernel = np.array([int(layer["kernel"][0, 0]) for layer in layers], np.int64)
+    for i, (layer, k) in enumerate(zip(layers, kernel)):  # row-major and contiguous, as the kernel reads them
+        expected = k + np.arange(layer["kernel"].size).reshape(layer["kernel"].shape)
+        if not np.array_equal(np.asarray(layer["kernel"], np.int64), expected):
+            raise RuntimeError(f"native numba tick: layer Dense_{i}'s kernel is not row-major in the flat parameters")
     return bias, kernel
 
 
@@ -370,12 +369,9 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
             has_samples = row[F_NSAMPLES] > 0
             if ic[K_NOMINAL] != 0:  # _next_mirror_posture: the end posture, hip rolls leaked
                 captured = ist[b, I_MID_CAPTURED] != 0
-                for j in range(_L):
-                    role2[j] = _FLIP[j] * row[F_MIRROR_Q + _L + j]  # T q, left half into role2[0:5]
-                for j in range(_L):
-                    jq_j = _FLIP[j] * row[F_MIRROR_Q + j]
-                    row[F_MIRROR_Q + j] = role2[j]
-                    row[F_MIRROR_Q + _L + j] = jq_j
+                for j in range(_L):  # T q: swap the legs, flip hip roll and yaw
+                    left, right = row[F_MIRROR_Q + j], row[F_MIRROR_Q + _L + j]
+                    row[F_MIRROR_Q + j], row[F_MIRROR_Q + _L + j] = _FLIP[j] * right, _FLIP[j] * left
                 if captured:
                     row[F_MIRROR_Q + swing * _L + symmetry.HIP_PITCH] += row[F_FOOT_OFFSET]
                     row[F_MIRROR_Q + swing * _L + symmetry.HIP_ROLL] += row[F_FOOT_OFFSET + 1]
