@@ -6,13 +6,16 @@
     python benchmarks/throughput.py --backend mjx --measure raw env.solver_iterations=1 env.ls_iterations=4
 
 For each backend and batch size, in one process, with the same model, timestep and threads:
-  raw          physics alone, zero control, every simulation stepped every tick. Native: `Batch.step(nstep=
-               substeps)`; MJX: a jitted, vmapped `lax.scan` of `mjx.step` shaped like the rollout.
+  raw          physics alone, zero control, every simulation stepped every tick. Native: the faster of two
+               loops, `Batch.step(nstep=substeps)` tick after tick (`raw_batch`) and the numba tick's compiled
+               rollout loop without the controller (`raw_compiled`: each simulation's whole episode on one
+               thread); MJX: a jitted, vmapped `lax.scan` of `mjx.step` shaped like the rollout.
   replay       (native) the closed loop's own controls replayed with no controller: the same `Batch.step`
                calls on the same simulations, so the same physics work, bit for bit (checked).
   closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
                native, as the trainer builds the backend, with the preset's `train.native_tick`, and beside it
-               the other tick, reported as `closed_loop_<tick>_tick_steps_per_s`; with --pipelined also
+               the other tick, reported as `closed_loop_<tick>_tick_steps_per_s`, and the numba tick run tick
+               by tick on the batch, `closed_loop_numba_ticks_steps_per_s`; with --pipelined also
                `pipeline=True`; the jitted `rollout_fn` on MJX).
   generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
 Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
@@ -39,7 +42,7 @@ import sys
 import time
 from typing import Callable
 
-MEASURES = ("raw", "replay", "closed", "generation")
+MEASURES = ("raw", "replay", "closed", "generation")  # raw: on native, raw_batch and raw_compiled
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -151,6 +154,8 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
     backend = NativeBackend(config, batch, args.threads, tick="jax")
     by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
+    tick_by_tick = NativeBackend(config, batch, args.threads, model=backend.model, tick="numba", compiled=False)
+    sims = by_tick["numba"]._sims  # the compiled loop's simulations (None where MuJoCo's library is not found)
     trainer = by_tick[config.train.native_tick]  # as the trainer builds it
     other_tick = "numba" if config.train.native_tick == "jax" else "jax"
     pipelined = NativeBackend(config, batch, args.threads, model=backend.model, pipeline=True) if args.pipelined else None
@@ -176,6 +181,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     if pipelined is not None:
         pipelined.evaluate(thetas, keys)  # compiles the half-batch shapes
     by_tick["numba"].evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
+    tick_by_tick.evaluate(thetas, keys)
     compile_s = time.perf_counter() - compile_start
 
     def closed(b) -> int:
@@ -201,6 +207,14 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         for _ in range(env.num_ticks):
             backend.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
         return batch * env.num_ticks * env.substeps
+
+    def raw_compiled() -> int:
+        sims.reset(initial_qpos)
+        sims.step(env.num_ticks, env.substeps, backend.batch.nthread)
+        return batch * env.num_ticks * env.substeps
+
+    if sims is not None:
+        raw_compiled()  # compiles the physics loop
 
     replay()
     replay_identical = bool(np.array_equal(backend._qpos, final_qpos))
@@ -231,12 +245,15 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
 
     measures: dict[str, Callable[[], int]] = {}
     if "raw" in args.measure:
-        measures["raw"] = raw
+        measures["raw_batch"] = raw
+        if sims is not None:
+            measures["raw_compiled"] = raw_compiled
     if "replay" in args.measure:
         measures["replay"] = replay
     if "closed" in args.measure:
         measures["closed"] = lambda: closed(trainer)
         measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
+        measures["closed_numba_ticks"] = lambda: closed(tick_by_tick)
         if pipelined is not None:
             measures["closed_pipelined"] = lambda: closed(pipelined)
     if "generation" in args.measure:
@@ -249,10 +266,13 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         "device": f"cpu: {cpu_name()} ({os.cpu_count()} cores)",
         "batch": batch,
         "threads": backend.batch.nthread,
-        "raw_steps_per_s": rates.get("raw"),
+        "raw_steps_per_s": max((rates[k] for k in ("raw_batch", "raw_compiled") if k in rates), default=None),
+        "raw_batch_steps_per_s": rates.get("raw_batch"),
+        "raw_compiled_steps_per_s": rates.get("raw_compiled"),
         "replay_steps_per_s": rates.get("replay"),
         "closed_loop_steps_per_s": rates.get("closed"),
         f"closed_loop_{other_tick}_tick_steps_per_s": rates.get(f"closed_{other_tick}"),
+        "closed_loop_numba_ticks_steps_per_s": rates.get("closed_numba_ticks"),
         "closed_loop_pipelined_steps_per_s": rates.get("closed_pipelined"),
         "generation_samples_per_s": rates.get("generation"),
         "replay_identical": replay_identical,
@@ -372,10 +392,13 @@ def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict
     row["ratio"] = closed / raw if raw and closed else None
     # The same ratio per repeat (the measures of one repeat run back to back), then the median: robust to the
     # machine's speed drifting between repeats, which moves the medians of raw and closed separately.
+    per_repeat = {name: [n / w for n, w, _ in s] for name, s in samples.items()}
+    raws = [per_repeat[k] for k in ("raw", "raw_batch", "raw_compiled") if k in per_repeat]
+    if raws:
+        per_repeat["raw"] = [max(rates) for rates in zip(*raws)]  # native: the faster physics loop of the repeat
     for name, reference in (("ratio_paired", "raw"), ("ratio_replay_paired", "replay")):
-        if "closed" in samples and reference in samples:
-            row[name] = statistics.median((n_c / w_c) / (n_r / w_r) for (n_c, w_c, _), (n_r, w_r, _)
-                                          in zip(samples["closed"], samples[reference]))
+        if "closed" in per_repeat and reference in per_repeat:
+            row[name] = statistics.median(c / r for c, r in zip(per_repeat["closed"], per_repeat[reference]))
     for tick in ("jax", "numba"):  # native: the tick the preset does not use, measured beside it
         other = row.get(f"closed_loop_{tick}_tick_steps_per_s")
         if other is not None:
@@ -405,8 +428,8 @@ def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "pipelined", "generation", "ratio",
-              "other ratio", "ratio_replay", "compile s")
+    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "tick by tick", "pipelined",
+              "generation", "ratio", "other ratio", "ratio_replay", "compile s")
     print(" | ".join(f"{h:>11}" for h in header))
     for row in rows:
         tick = row.get("native_tick", "-")
@@ -414,6 +437,7 @@ def print_table(rows: list[dict]) -> None:
         cells = (row["backend"], tick, str(row["batch"]), _fmt(row.get("raw_steps_per_s")),
                  _fmt(row.get("replay_steps_per_s")), _fmt(row.get("closed_loop_steps_per_s")),
                  _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")),
+                 _fmt(row.get("closed_loop_numba_ticks_steps_per_s")),
                  _fmt(row.get("closed_loop_pipelined_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),

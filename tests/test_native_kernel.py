@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -124,7 +125,85 @@ def test_rollouts_agree_with_the_jax_backend(variant):
     assert got.length_steps.max() > 100 * config.env.substeps  # ...and some walked a while
 
 
+def test_compiled_rollouts_equal_the_tick_by_tick_loop_bit_for_bit(variant):
+    """The compiled rollout (each simulation's episode on one thread, MuJoCo stepped from numba) against the
+    numba tick run tick by tick with `Batch.step`: the same results and the same final states, to the bit."""
+    name, config, ref, numba_backend, thetas = variant
+    assert numba_backend._sims is not None  # MuJoCo's library was found: the compiled path is what ran
+    tick_by_tick = NativeBackend(config, NUM_ENVS, 1, model=ref.model, tick="numba", compiled=False)
+    episodes = ref._episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
+    compiled = numba_backend.rollout(thetas, episodes)
+    expected = tick_by_tick.rollout(thetas, episodes)
+    for field in ("total_return", "terms", "length_steps", "diverged"):
+        np.testing.assert_array_equal(getattr(compiled, field), getattr(expected, field), err_msg=field)
+    np.testing.assert_array_equal(np.stack([d.qpos for d in numba_backend._sims.datas]), tick_by_tick._qpos)
+    np.testing.assert_array_equal(np.stack([d.qvel for d in numba_backend._sims.datas]), tick_by_tick._qvel)
+    assert compiled.length_steps.min() < config.env.episode_steps or name == "default"  # falls ended some early
+
+
+def test_the_compiled_physics_steps_as_the_batch_does():
+    config = _config("default")
+    backend = NativeBackend(config, 3, 1, tick="numba")
+    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(2), 3))
+    qpos = np.asarray(backend._initial_qpos(episodes), np.float64)
+    qvel = np.random.default_rng(0).normal(0.0, 0.2, (3, backend.model.nv))
+    backend.reset(qpos, qvel)
+    backend._sims.reset(qpos, qvel)
+    backend._ctrl[:, backend.index.servo_ids[0]] = 0.5  # some torque
+    for data in backend._sims.datas:
+        data.ctrl[backend.index.servo_ids[0]] = 0.5
+    for _ in range(40):
+        backend.batch.step(nstep=2, stage=mujoco.mjtStage.mjSTAGE_VEL)
+    backend._sims.step(40, 2, 1)
+    for field in ("qpos", "qvel", "site_xpos", "subtree_com"):
+        np.testing.assert_array_equal(np.stack([getattr(d, field) for d in backend._sims.datas]),
+                                      backend.batch.bind(field), err_msg=field)
+    assert np.abs(backend._qpos - qpos).max() > 1e-3  # it moved
+
+
+def test_nan_in_the_compiled_rollout_is_a_fall_with_the_worst_return():
+    config = _config("default")
+    backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
+    thetas = _population(backend, sigma=0.03)
+    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(5), NUM_ENVS))
+    env, kernel, sims = config.env, backend._kernel, backend._sims
+    backend.reset(np.asarray(backend._initial_qpos(episodes), np.float64))
+    carry = backend._start(jnp.asarray(thetas), episodes, backend._qpos, backend._qvel, *backend._kinematics())
+    time_at_40 = 0.0
+    for _ in range(40):
+        time_at_40 += env.substeps * env.physics_dt_s  # as the rollout's clock accumulates
+
+    def run(corrupt: bool):
+        state = kernel.start(thetas, carry, episodes)
+        sims.reset(backend._qpos, backend._qvel)
+        kernel.rollout(state, sims, 0, 40, env.substeps, env.physics_dt_s, 1)
+        if corrupt:
+            sims.datas[2].qpos[9] = np.nan
+        kernel.rollout(state, sims, 40, env.num_ticks - 40, env.substeps, env.physics_dt_s, 1, time_at_40)
+        return kernel.result(state, env.substeps)
+
+    clean, corrupted = run(False), run(True)
+    np.testing.assert_array_equal(clean.total_return, backend.rollout(thetas, episodes).total_return)  # one call
+    assert bool(corrupted.diverged[2]) and corrupted.total_return[2] == core.WORST_RETURN
+    assert corrupted.length_steps[2] == 40 * env.substeps
+    others = [0, 1, 3, 4, 5]
+    np.testing.assert_array_equal(corrupted.total_return[others], clean.total_return[others])
+    assert not corrupted.diverged[others].any() and not clean.diverged.any()
+
+
+def test_without_mujocos_library_the_numba_tick_runs_tick_by_tick(monkeypatch):
+    config = _config("default")
+    monkeypatch.setattr(native_kernel, "mujoco_functions", lambda: None)
+    with pytest.warns(RuntimeWarning, match="library was not found"):
+        backend = NativeBackend(config, 2, 1, tick="numba")
+    assert backend._sims is None
+    thetas = _population(backend)[:2]
+    result = backend.rollout(thetas, backend._episodes(jax.random.split(jax.random.PRNGKey(5), 2)), num_ticks=20)
+    assert np.all(result.length_steps > 0)
+
+
 def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
+    """The same through the tick-by-tick path (an inject hook runs it); the clean run is compiled."""
     config = _config("default")
     backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
     thetas = _population(backend, sigma=0.03)

@@ -7,10 +7,14 @@ step (`robot.cassie.add_pd_actuators`), so Python is visited once per control ti
 
 Two implementations of the tick (`tick`, the config's `train.native_tick`): "jax", the task's own tick
 (`task.core.Task.tick`, jitted and vmapped), the reference; "numba", `native_kernel`, the same equations
-compiled as one loop over the simulations on all cores, which reads MuJoCo's arrays and writes the controls in
-place. The numba tick costs a fraction of the JAX one (about 0.3 ms against 1.1 ms per tick for 128
-simulations here: benchmarks/RESULTS.md) and agrees with it to float32 rounding (tests/test_native_kernel.py).
-A recorder (evaluation, tests) needs the JAX task's carry, so a rollout with one always runs the JAX tick.
+compiled, which agree with the JAX tick to float32 rounding (tests/test_native_kernel.py). With the numba tick
+a whole rollout is one compiled call (`compiled=True`, the default): each simulation has its own MjData and
+runs its episode on one of the threads, controller and physics in turn (MuJoCo's mj_step2 and mj_step1
+called from the compiled loop), so the data of the simulation a core is on stays in that core's caches and
+Python is not visited per tick. It steps the physics as `Batch.step` does, to the bit (a test checks it).
+`compiled=False` runs the numba tick tick by tick on the batch instead (one compiled loop over the
+simulations, then `Batch.step`), as does a rollout with an inject hook. A recorder (evaluation, tests) needs
+the JAX task's carry, so a rollout with one always runs the JAX tick. benchmarks/RESULTS.md has the rates.
 
 Pipelining (`pipeline=True`, off by default; four or more simulations): the batch is split into two halves
 and the controller of one half runs on a worker thread while `Batch.step` (which releases the GIL) steps
@@ -61,6 +65,7 @@ class NativeBackend:
     model: mujoco.MjModel | None = None  # default: the configured Cassie variant with PD servos
     pipeline: bool = False  # overlap the controller of one half-batch with the physics of the other (see above)
     tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel` (then `pipeline` is not used)
+    compiled: bool = True  # numba tick: whole rollouts in one compiled call (see above); False: tick by tick
 
     def __post_init__(self) -> None:
         if self.model is None:
@@ -101,10 +106,17 @@ class NativeBackend:
         if self.tick not in NATIVE_TICKS:
             raise ValueError(f"native backend: tick must be 'jax' or 'numba', got {self.tick!r}")
         self._kernel = None
+        self._sims = None  # numba tick: the simulations its compiled rollout steps (native_kernel.Simulations)
         if self.tick == "numba":
             from hzd_mjx.backends import native_kernel
 
             self._kernel = native_kernel.Kernel(native_kernel.make_spec(task, self.index.servo_ids), self.num_envs)
+            functions = native_kernel.mujoco_functions() if self.compiled else None
+            if self.compiled and functions is None:
+                warnings.warn("native backend: MuJoCo's library was not found beside the mujoco package; the numba "
+                              "tick runs tick by tick with mujoco.batch (slower)", RuntimeWarning, stacklevel=2)
+            elif functions is not None:
+                self._sims = native_kernel.Simulations(self.model, self.num_envs, functions)
 
     # -----------------------------------------------------------------------------------------
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
@@ -141,6 +153,8 @@ class NativeBackend:
             self.reset(qpos, qvel)
         ticks = range(first_tick, first_tick + num_ticks)
         if self._kernel is not None and recorder is None:
+            if self._sims is not None and inject is None:
+                return self._finish(self._run_compiled(thetas, carry, episodes, ticks))
             return self._finish(self._run_kernel(thetas, carry, episodes, ticks, inject))
         layers = self._layers(thetas)
         if self.pipeline and self.num_envs >= 4 and recorder is None and inject is None:
@@ -220,6 +234,17 @@ class NativeBackend:
                 break
             expected_time = self._step(everyone, alive, expected_time, num_alive == self.num_envs)
         return self._kernel.result(state, self.config.env.substeps)
+
+    def _run_compiled(self, thetas, carry: core.Carry, episodes, ticks: range) -> core.RolloutResult:
+        """The whole rollout in one compiled call (`native_kernel.Kernel.rollout`): each simulation runs its
+        episode on one thread, controller and physics in turn. Same states, controls and results as
+        `_run_kernel`, bit for bit; the batch keeps the start state."""
+        state = self._kernel.start(thetas, carry, episodes)
+        self._sims.reset(self._qpos, self._qvel)
+        env = self.config.env
+        self._kernel.rollout(state, self._sims, ticks.start, len(ticks), env.substeps, env.physics_dt_s,
+                             self.batch.nthread)
+        return self._kernel.result(state, env.substeps)
 
     def _run_pipelined(self, layers, carry: core.Carry, episodes, ticks: range) -> core.Carry:
         """Two half-batches in lockstep: half B's controller runs on the worker thread while half A steps,
