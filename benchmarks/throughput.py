@@ -23,7 +23,8 @@ simulations still alive (what training gets); a native simulation that falls is 
 one is frozen but still computed (`mjx_steps_computed_per_s` counts those). The policies are an ES
 population around a fresh initialisation (sigma from the config), which mostly survives short episodes:
 `alive_fraction` reports how much. ratio = closed / raw; ratio_replay = closed / replay (ratios of the
-medians); ratio_paired and ratio_replay_paired: the median of the per-repeat ratios.
+medians); ratio_paired and ratio_replay_paired: the median of the per-repeat ratios; cpu_ratio: physics CPU
+time per step over closed-loop CPU time per step (process time, which other processes do not inflate).
 
 Each figure is the median of --repeats runs, interleaved so that the measurements of one repeat share the
 machine's load; `loadavg` is recorded because other processes may share the CPU. Compile times are
@@ -243,13 +244,15 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         generation_fn(jax.random.PRNGKey(99), es_state, es_params)  # compiles ask and tell
         compile_s += time.perf_counter() - start
 
+    # In this order within a repeat: each closed loop right after the physics loop it runs on (replay after
+    # raw_batch, the trainer's closed loop after raw_compiled), so that the paired ratios compare neighbours.
     measures: dict[str, Callable[[], int]] = {}
     if "raw" in args.measure:
         measures["raw_batch"] = raw
-        if sims is not None:
-            measures["raw_compiled"] = raw_compiled
     if "replay" in args.measure:
         measures["replay"] = replay
+    if "raw" in args.measure and sims is not None:
+        measures["raw_compiled"] = raw_compiled
     if "closed" in args.measure:
         measures["closed"] = lambda: closed(trainer)
         measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
@@ -404,6 +407,10 @@ def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict
         if other is not None:
             row[f"ratio_{tick}_tick"] = other / raw if raw else None
     cpu = {name: median_cpu_us_per_step(s) for name, s in samples.items()}
+    raw_cpu = [cpu[k] for k in ("raw", "raw_batch", "raw_compiled") if k in cpu]
+    # Physics CPU time per step (the cheaper loop) over closed-loop CPU time per step: the ratio a machine with
+    # no other load would give, robust to other processes taking the CPU.
+    row["cpu_ratio"] = min(raw_cpu) / cpu["closed"] if raw_cpu and "closed" in cpu else None
     if row["backend"] == "native":
         replay = row.get("replay_steps_per_s")
         row["ratio_replay"] = closed / replay if replay and closed else None

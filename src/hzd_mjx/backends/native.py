@@ -1,9 +1,10 @@
-"""Native MuJoCo backend for CPUs: `mujoco.batch.Batch` on a thread pool, the jitted task on the whole batch.
+"""Native MuJoCo backend for CPUs: the task's control tick between MuJoCo's physics steps, on all cores.
 
-Per control tick: read the batch's live qpos/qvel (and kinematics computed by the previous step), run the
-jitted, vmapped `Task.tick` on the simulations, write the servo controls and push forces, then step only
-the simulations still alive for `substeps` physics steps. The PD law runs inside MuJoCo at every physics
-step (`robot.cassie.add_pd_actuators`), so Python is visited once per control tick, not per step.
+With the JAX tick, on a `mujoco.batch.Batch`, per control tick: read the batch's live qpos/qvel (and the
+kinematics computed by the previous step), run the jitted, vmapped `Task.tick` on the simulations, write
+the servo controls and push forces, then step only the simulations still alive for `substeps` physics
+steps. The PD law runs inside MuJoCo at every physics step (`robot.cassie.add_pd_actuators`), so the
+controller runs once per control tick, not per step.
 
 Two implementations of the tick (`tick`, the config's `train.native_tick`): "jax", the task's own tick
 (`task.core.Task.tick`, jitted and vmapped), the reference; "numba", `native_kernel`, the same equations
@@ -144,17 +145,19 @@ class NativeBackend:
         num_ticks = env.num_ticks if num_ticks is None else num_ticks
         thetas = jnp.asarray(thetas, jnp.float32)
         if start is None:
-            self.reset(np.asarray(self._initial_qpos(episodes), np.float64))
-            site_xpos, subtree_com = self._kinematics()
-            carry = self._start(thetas, episodes, self._qpos, self._qvel, site_xpos, subtree_com)
-            first_tick = 0
+            qpos, qvel, carry, first_tick = np.asarray(self._initial_qpos(episodes), np.float64), None, None, 0
         else:
             qpos, qvel, carry, first_tick = start
-            self.reset(qpos, qvel)
         ticks = range(first_tick, first_tick + num_ticks)
+        if self._sims is not None and recorder is None and inject is None:  # the numba tick's compiled rollout
+            self._sims.reset(qpos, qvel, self.batch.nthread)
+            if carry is None:
+                carry = self._start(thetas, episodes, *self._sims.arrays())
+            return self._finish(self._run_compiled(thetas, carry, episodes, ticks))
+        self.reset(qpos, qvel)
+        if carry is None:
+            carry = self._start(thetas, episodes, self._qpos, self._qvel, *self._kinematics())
         if self._kernel is not None and recorder is None:
-            if self._sims is not None and inject is None:
-                return self._finish(self._run_compiled(thetas, carry, episodes, ticks))
             return self._finish(self._run_kernel(thetas, carry, episodes, ticks, inject))
         layers = self._layers(thetas)
         if self.pipeline and self.num_envs >= 4 and recorder is None and inject is None:
@@ -238,9 +241,8 @@ class NativeBackend:
     def _run_compiled(self, thetas, carry: core.Carry, episodes, ticks: range) -> core.RolloutResult:
         """The whole rollout in one compiled call (`native_kernel.Kernel.rollout`): each simulation runs its
         episode on one thread, controller and physics in turn. Same states, controls and results as
-        `_run_kernel`, bit for bit; the batch keeps the start state."""
+        `_run_kernel`, bit for bit; the batch's state is not touched."""
         state = self._kernel.start(thetas, carry, episodes)
-        self._sims.reset(self._qpos, self._qvel)
         env = self.config.env
         self._kernel.rollout(state, self._sims, ticks.start, len(ticks), env.substeps, env.physics_dt_s,
                              self.batch.nthread)

@@ -263,13 +263,14 @@ SCRATCH = 181  # float64 scratch per simulation
 
 # Columns of `Simulations.pointers`: the addresses of each simulation's mjData and of its arrays.
 P_DATA, P_QPOS, P_QVEL, P_CTRL, P_XFRC, P_SITE_XPOS, P_SUBTREE_COM, P_SIZE = range(8)
-# `Simulations.functions`: the addresses of mj_step1, mj_step2 and mj_getState in MuJoCo's library.
-_MJ_STEP1, _MJ_STEP2, _MJ_GET_STATE = range(3)
+# `Simulations.functions`: the addresses of these functions in MuJoCo's library.
+_MJ_NAMES = ("mj_step1", "mj_step2", "mj_getState", "mj_resetData", "mj_forward")
+_MJ_STEP1, _MJ_STEP2, _MJ_GET_STATE, _MJ_RESET_DATA, _MJ_FORWARD = range(5)
 _MJ_STATE_TIME = int(mujoco.mjtState.mjSTATE_TIME)
 
 
 def mujoco_functions() -> np.ndarray | None:
-    """The addresses of mj_step1, mj_step2 and mj_getState in the library the mujoco package loaded, or None
+    """The addresses of `_MJ_NAMES` in the library the mujoco package loaded, or None
     where it is not found (then `NativeBackend` steps the physics through `mujoco.batch` instead)."""
     directory = pathlib.Path(mujoco.__file__).parent
     for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
@@ -277,7 +278,7 @@ def mujoco_functions() -> np.ndarray | None:
             try:
                 library = ctypes.CDLL(str(path))
                 return np.array([ctypes.cast(getattr(library, name), ctypes.c_void_p).value
-                                 for name in ("mj_step1", "mj_step2", "mj_getState")], np.uint64)
+                                 for name in _MJ_NAMES], np.uint64)
             except (OSError, AttributeError):
                 continue
     return None
@@ -299,13 +300,18 @@ class Simulations:
         self.sizes = np.array([model.nq, model.nv, model.nu, model.nsite, model.nbody], np.int64)
         self.clocks = np.zeros(num_envs)  # mj_getState writes each simulation's time here
 
-    def reset(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
-        """Every simulation at (qpos, qvel) with zero controls and forces, forward dynamics computed."""
-        for i, data in enumerate(self.datas):
-            mujoco.mj_resetData(self.model, data)
-            data.qpos[:] = qpos[i]
-            data.qvel[:] = 0.0 if qvel is None else qvel[i]
-            mujoco.mj_forward(self.model, data)
+    def reset(self, qpos: np.ndarray, qvel: np.ndarray | None = None, num_threads: int = 0) -> None:
+        """Every simulation at (qpos, qvel) with zero controls and forces, forward dynamics computed
+        (mj_resetData, then mj_forward, as `Batch.reset` and `Batch.forward`)."""
+        qpos = np.ascontiguousarray(qpos, np.float64)
+        qvel = np.zeros((len(self.datas), self.model.nv)) if qvel is None else np.ascontiguousarray(qvel, np.float64)
+        with _episode_threads(num_threads):
+            _reset(qpos, qvel, self.functions, self.model_address, self.pointers)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(qpos, qvel, site_xpos, subtree_com) of every simulation, stacked (copies)."""
+        return tuple(np.stack([getattr(d, name) for d in self.datas])
+                     for name in ("qpos", "qvel", "site_xpos", "subtree_com"))
 
     def step(self, num_ticks: int, substeps: int, num_threads: int = 0) -> None:
         """Physics alone through `_rollout`'s loop: num_ticks times substeps steps of every simulation with the
@@ -697,47 +703,80 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
     return num_alive
 
 
+# The parallel loops below only hand each simulation to a compiled helper. numba's parallel transforms do not
+# see what the MuJoCo calls do to an MjData (reached through addresses): inside a prange body they moved an
+# array write to the state past mj_resetData (seen, and caught by the tests). A call to a helper stays in place.
+
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _rollout(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes, thetas, fs,
              ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, clocks, fc, ic, joint_qpos, joint_qvel, foot_sites,
              servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
              bias_offset, kernel_offset):
-    """Whole episodes: for each simulation (one per loop iteration, on any thread), tick after tick, `_tick_one`
-    on its MjData's arrays, then `substeps` physics steps (mj_step2, mj_step1), until its robot is no longer
-    alive or num_ticks have run. The clock the finite check compares with accumulates as `NativeBackend`'s."""
+    """Whole episodes (`_episode`), one simulation per loop iteration, on any thread."""
+    for b in numba.prange(thetas.shape[0]):
+        _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers[b], sizes,
+                 thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b], push_dur[b], push_f[b], scratch[b],
+                 clocks[b:b + 1], fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base,
+                 input_low, input_range, output_low, output_range, weights, layer_sizes, bias_offset, kernel_offset)
+
+
+@numba.njit(cache=True)
+def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, p, sizes, theta, row, ist,
+             cmd_t, cmd, push_t, push_dur, push_f, w, clock, fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids,
+             torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
+             bias_offset, kernel_offset):
+    """One simulation, tick after tick: `_tick_one` on its MjData's arrays (addresses p), then `substeps`
+    physics steps (mj_step2, mj_step1), until its robot is no longer alive or num_ticks have run. The clock the
+    finite check compares with accumulates as `NativeBackend`'s."""
     nq, nv, nu, nsite, nbody = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
     step1, step2, get_state = functions[_MJ_STEP1], functions[_MJ_STEP2], functions[_MJ_GET_STATE]
-    for b in numba.prange(thetas.shape[0]):
-        p = pointers[b]
-        data = p[P_DATA]
-        qpos = numba.carray(_as_pointer(p[P_QPOS]), (nq,), np.float64)
-        qvel = numba.carray(_as_pointer(p[P_QVEL]), (nv,), np.float64)
-        ctrl = numba.carray(_as_pointer(p[P_CTRL]), (nu,), np.float64)
-        xfrc = numba.carray(_as_pointer(p[P_XFRC]), (nbody, 6), np.float64)
-        site_xpos = numba.carray(_as_pointer(p[P_SITE_XPOS]), (nsite, 3), np.float64)
-        subtree_com = numba.carray(_as_pointer(p[P_SUBTREE_COM]), (nbody, 3), np.float64)
-        clock = clocks[b:b + 1]
-        expected_time = start_time
-        for k in range(num_ticks):
-            _call_get_time(get_state, model, data, clock.ctypes.data)
-            if not _tick_one(first_tick + k, expected_time, thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b],
-                             push_dur[b], push_f[b], qpos, qvel, clock[0], site_xpos, subtree_com, ctrl, xfrc,
-                             scratch[b], fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit,
-                             kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
-                             bias_offset, kernel_offset):
-                break
-            for _ in range(substeps):
-                _call(step2, model, data)
-                _call(step1, model, data)
-            expected_time += substeps * physics_dt
+    data = p[P_DATA]
+    qpos = numba.carray(_as_pointer(p[P_QPOS]), (nq,), np.float64)
+    qvel = numba.carray(_as_pointer(p[P_QVEL]), (nv,), np.float64)
+    ctrl = numba.carray(_as_pointer(p[P_CTRL]), (nu,), np.float64)
+    xfrc = numba.carray(_as_pointer(p[P_XFRC]), (nbody, 6), np.float64)
+    site_xpos = numba.carray(_as_pointer(p[P_SITE_XPOS]), (nsite, 3), np.float64)
+    subtree_com = numba.carray(_as_pointer(p[P_SUBTREE_COM]), (nbody, 3), np.float64)
+    expected_time = start_time
+    for k in range(num_ticks):
+        _call_get_time(get_state, model, data, clock.ctypes.data)
+        if not _tick_one(first_tick + k, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur, push_f, qpos,
+                         qvel, clock[0], site_xpos, subtree_com, ctrl, xfrc, w, fc, ic, joint_qpos, joint_qvel,
+                         foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
+                         output_range, weights, layer_sizes, bias_offset, kernel_offset):
+            break
+        _steps(substeps, step1, step2, model, data)
+        expected_time += substeps * physics_dt
+
+
+@numba.njit(cache=True)
+def _steps(num_steps, step1, step2, model, data):
+    for _ in range(num_steps):
+        _call(step2, model, data)
+        _call(step1, model, data)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _physics(num_steps, functions, model, pointers):
     """`_rollout` without the controller: num_steps physics steps (mj_step2, mj_step1) of every simulation."""
-    step1, step2 = functions[_MJ_STEP1], functions[_MJ_STEP2]
     for b in numba.prange(pointers.shape[0]):
-        data = pointers[b, P_DATA]
-        for _ in range(num_steps):
-            _call(step2, model, data)
-            _call(step1, model, data)
+        _steps(num_steps, functions[_MJ_STEP1], functions[_MJ_STEP2], model, pointers[b, P_DATA])
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _reset(qpos, qvel, functions, model, pointers):
+    """`Simulations.reset`: mj_resetData, the state, mj_forward, for every simulation."""
+    for b in numba.prange(pointers.shape[0]):
+        _reset_one(qpos[b], qvel[b], functions, model, pointers[b])
+
+
+@numba.njit(cache=True)
+def _reset_one(qpos, qvel, functions, model, p):
+    _call(functions[_MJ_RESET_DATA], model, p[P_DATA])
+    sim_qpos = numba.carray(_as_pointer(p[P_QPOS]), qpos.shape, np.float64)
+    sim_qvel = numba.carray(_as_pointer(p[P_QVEL]), qvel.shape, np.float64)
+    for i in range(qpos.shape[0]):
+        sim_qpos[i] = qpos[i]
+    for i in range(qvel.shape[0]):
+        sim_qvel[i] = qvel[i]
+    _call(functions[_MJ_FORWARD], model, p[P_DATA])
