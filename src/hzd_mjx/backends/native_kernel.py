@@ -262,7 +262,7 @@ SCRATCH = 181  # float64 scratch per simulation
 # MuJoCo called from compiled code: one MjData per simulation, stepped by `_rollout` through the C API.
 
 # Columns of `Simulations.pointers`: the addresses of each simulation's mjData and of its arrays.
-P_DATA, P_QPOS, P_QVEL, P_CTRL, P_XFRC, P_SITE_XPOS, P_SUBTREE_COM, P_SIZE = range(8)
+P_DATA, P_QPOS, P_QVEL, P_CTRL, P_XFRC, P_SITE_XPOS, P_SUBTREE_COM = range(7)
 # `Simulations.functions`: the addresses of these functions in MuJoCo's library.
 _MJ_NAMES = ("mj_step1", "mj_step2", "mj_getState", "mj_resetData", "mj_forward")
 _MJ_STEP1, _MJ_STEP2, _MJ_GET_STATE, _MJ_RESET_DATA, _MJ_FORWARD = range(5)
@@ -322,10 +322,12 @@ class Simulations:
 
 @contextlib.contextmanager
 def _episode_threads(num_threads: int):
-    """num_threads numba threads (0: all) that take the simulations one at a time, so that a thread whose robots
-    fell early takes more of the others' (numba's default splits the loop into equal parts)."""
+    """num_threads numba threads (0, or more than numba has: all) that take the simulations one at a time, so
+    that a thread whose robots fell early takes more of the others' (numba's default splits the loop into equal
+    parts)."""
     previous_threads = numba.get_num_threads()
-    numba.set_num_threads(num_threads or numba.config.NUMBA_NUM_THREADS)
+    available = numba.config.NUMBA_NUM_THREADS
+    numba.set_num_threads(min(num_threads, available) if num_threads > 0 else available)
     previous_chunk = numba.set_parallel_chunksize(1)
     try:
         yield
