@@ -729,11 +729,7 @@ def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions,
              bias_offset, kernel_offset):
     """One simulation, tick after tick: `_tick_one` on its MjData's arrays (addresses p), then `substeps`
     physics steps (mj_step2, mj_step1), until its robot is no longer alive or num_ticks have run. The clock the
-    finite check compares with accumulates as `NativeBackend`'s. The rows it writes every tick (state, scratch,
-    clock) are worked on in copies of its own, the state written back at the end: the rows of neighbouring
-    simulations, which the other threads run at the same time, share cache lines."""
-    saved_row, saved_ist, saved_clock = row, ist, clock
-    row, ist, w, clock = row.copy(), ist.copy(), w.copy(), clock.copy()
+    finite check compares with accumulates as `NativeBackend`'s."""
     nq, nv, nu, nsite, nbody = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
     step1, step2, get_state = functions[_MJ_STEP1], functions[_MJ_STEP2], functions[_MJ_GET_STATE]
     data = p[P_DATA]
@@ -753,9 +749,6 @@ def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions,
             break
         _steps(substeps, step1, step2, model, data)
         expected_time += substeps * physics_dt
-    saved_row[:] = row
-    saved_ist[:] = ist
-    saved_clock[0] = clock[0]
 
 
 @numba.njit(cache=True)
