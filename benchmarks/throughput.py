@@ -2,6 +2,7 @@
 
     python benchmarks/throughput.py                                   # native and MJX, CPU sizes
     python benchmarks/throughput.py --backend native --batch 64 128 256 --json native.json
+    python benchmarks/throughput.py --backend native --config walk --batch 128 --episode-steps config --repeats 5
     python benchmarks/throughput.py --backend mjx --config gpu --batch 1024 4096 16384   # on a GPU
     python benchmarks/throughput.py --backend mjx --measure raw env.solver_iterations=1 env.ls_iterations=4
 
@@ -23,11 +24,13 @@ simulations still alive (what training gets); a native simulation that falls is 
 one is frozen but still computed (`mjx_steps_computed_per_s` counts those). The policies are an ES
 population around a fresh initialisation (sigma from the config), which mostly survives short episodes:
 `alive_fraction` reports how much. ratio = closed / raw; ratio_replay = closed / replay (ratios of the
-medians); ratio_paired and ratio_replay_paired: the median of the per-repeat ratios; cpu_ratio: physics CPU
-time per step over closed-loop CPU time per step (process time, which other processes do not inflate).
+medians); ratio_paired and ratio_replay_paired: the median of the per-repeat ratios, with a 95 % bootstrap
+interval of that median from 5 repeats up (`*_ci95`); cpu_ratio: physics CPU time per step over closed-loop
+CPU time per step (process time, which other processes do not inflate).
 
 Each figure is the median of --repeats runs, interleaved so that the measurements of one repeat share the
-machine's load; `loadavg` is recorded because other processes may share the CPU. Compile times are
+machine's load, in reverse order every other repeat; `loadavg` is recorded because other processes may share
+the CPU. --episode-steps config measures the preset's own episodes (as training runs them). Compile times are
 reported separately (`compile_s`) and never enter a rate.
 """
 
@@ -44,6 +47,8 @@ import time
 from typing import Callable
 
 MEASURES = ("raw", "replay", "closed", "generation")  # raw: on native, raw_batch and raw_compiled
+# The physics-alone loops whose faster one is "raw": MJX's one, native's two (see above).
+RAW_MEASURES = ("raw", "raw_batch", "raw_compiled")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -52,7 +57,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, nargs="+", help="batch sizes (default: 64 128 256 native, 64 MJX; "
                         "1024 4096 16384 MJX on a GPU)")
     parser.add_argument("--config", default="cpu", help="preset or YAML (default cpu; use gpu for MJX on a GPU)")
-    parser.add_argument("--episode-steps", type=int, help="physics steps per rollout (default 500 native, 200 MJX)")
+    parser.add_argument("--episode-steps", type=episode_steps_arg, metavar="N|config",
+                        help="physics steps per rollout (default 500 native, 200 MJX); 'config': the preset's own "
+                        "episode (env.episode_steps), as training runs it")
     parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; medians are reported")
     parser.add_argument("--generations", type=int, default=1, help="ES generations per generation measurement")
     parser.add_argument("--threads", type=int, default=0, help="native threads (0: all cores)")
@@ -64,15 +71,31 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def episode_steps_arg(text: str) -> int | str:
+    """--episode-steps: a positive number of physics steps, or 'config' (the preset's own episode)."""
+    if text == "config":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of physics steps or 'config', got {text!r}")
+    return value
+
+
 # ---------------------------------------------------------------------------------------------
 # Shared pieces.
 
 
-def load_config(args: argparse.Namespace, batch: int, episode_steps: int):
+def load_config(args: argparse.Namespace, batch: int, default_episode_steps: int):
+    """The preset with --batch simulations and --episode-steps (default_episode_steps when not given, the
+    preset's own with 'config'); the command line's KEY=VALUE overrides come first."""
     from hzd_mjx import config as config_lib
 
-    overrides = [*args.overrides, f"env.episode_steps={episode_steps}", f"es.population_size={batch}"]
-    return config_lib.load_config(args.config, overrides)
+    steps = args.episode_steps or default_episode_steps
+    overrides = [] if steps == "config" else [f"env.episode_steps={steps}"]
+    return config_lib.load_config(args.config, [*args.overrides, *overrides, f"es.population_size={batch}"])
 
 
 def population(policy, batch: int, sigma: float, seed: int = 0):
@@ -102,17 +125,30 @@ def timed(fn: Callable[[], int]) -> tuple[int, float, float]:
 
 
 def measure_all(measures: dict[str, Callable[[], int]], repeats: int) -> tuple[float | None, dict, dict]:
-    """Runs every measure `repeats` times, interleaved: (load average before, samples, median rates)."""
+    """Runs every measure `repeats` times, interleaved, in reverse order every other repeat (so that a machine
+    speeding up or slowing down favours no measure): (load average before, samples, median rates)."""
     load_before = loadavg()
     samples = {name: [] for name in measures}
-    for _ in range(repeats):
-        for name, fn in measures.items():
-            samples[name].append(timed(fn))
+    for repeat in range(repeats):
+        for name in (list(measures) if repeat % 2 == 0 else list(measures)[::-1]):
+            samples[name].append(timed(measures[name]))
     return load_before, samples, {name: median_rate(s) for name, s in samples.items()}
 
 
 def median_rate(samples: list[tuple[int, float, float]]) -> float:
     return statistics.median(steps / seconds for steps, seconds, _ in samples)
+
+
+def median_interval(values: list[float], resamples: int = 2000, seed: int = 0) -> list[float] | None:
+    """A 95 % bootstrap interval of the median of values (None for fewer than 5): how far the median of the
+    paired ratios could move on this machine's noise."""
+    import numpy as np
+
+    if len(values) < 5:
+        return None
+    draws = np.random.default_rng(seed).choice(np.asarray(values), (resamples, len(values)))
+    low, high = np.percentile(np.median(draws, axis=1), [2.5, 97.5])
+    return [float(low), float(high)]
 
 
 def median_cpu_us_per_step(samples: list[tuple[int, float, float]]) -> float:
@@ -149,7 +185,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     from hzd_mjx import es
     from hzd_mjx.backends.native import NativeBackend
 
-    config = load_config(args, batch, args.episode_steps or 500)
+    config = load_config(args, batch, 500)
     env = config.env
     compile_start = time.perf_counter()
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
@@ -244,8 +280,9 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         generation_fn(jax.random.PRNGKey(99), es_state, es_params)  # compiles ask and tell
         compile_s += time.perf_counter() - start
 
-    # In this order within a repeat: each closed loop right after the physics loop it runs on (replay after
-    # raw_batch, the trainer's closed loop after raw_compiled), so that the paired ratios compare neighbours.
+    # In this order within a repeat (reversed every other repeat): each closed loop beside the physics loop it
+    # runs on (replay beside raw_batch, the trainer's closed loop beside raw_compiled), so that the paired
+    # ratios compare neighbours.
     measures: dict[str, Callable[[], int]] = {}
     if "raw" in args.measure:
         measures["raw_batch"] = raw
@@ -269,7 +306,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         "device": f"cpu: {cpu_name()} ({os.cpu_count()} cores)",
         "batch": batch,
         "threads": backend.batch.nthread,
-        "raw_steps_per_s": max((rates[k] for k in ("raw_batch", "raw_compiled") if k in rates), default=None),
+        "raw_steps_per_s": max((rates[k] for k in RAW_MEASURES if k in rates), default=None),
         "raw_batch_steps_per_s": rates.get("raw_batch"),
         "raw_compiled_steps_per_s": rates.get("raw_compiled"),
         "replay_steps_per_s": rates.get("replay"),
@@ -299,7 +336,7 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
     from hzd_mjx.backends import common
     from hzd_mjx.backends.mjx import MjxBackend
 
-    config = load_config(args, batch, args.episode_steps or 200)
+    config = load_config(args, batch, 200)
     env = config.env
     backend = MjxBackend(config)
     model, task = backend.mjx_model, backend.task
@@ -396,18 +433,20 @@ def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict
     # The same ratio per repeat (the measures of one repeat run back to back), then the median: robust to the
     # machine's speed drifting between repeats, which moves the medians of raw and closed separately.
     per_repeat = {name: [n / w for n, w, _ in s] for name, s in samples.items()}
-    raws = [per_repeat[k] for k in ("raw", "raw_batch", "raw_compiled") if k in per_repeat]
+    raws = [per_repeat[k] for k in RAW_MEASURES if k in per_repeat]
     if raws:
         per_repeat["raw"] = [max(rates) for rates in zip(*raws)]  # native: the faster physics loop of the repeat
     for name, reference in (("ratio_paired", "raw"), ("ratio_replay_paired", "replay")):
         if "closed" in per_repeat and reference in per_repeat:
-            row[name] = statistics.median(c / r for c, r in zip(per_repeat["closed"], per_repeat[reference]))
+            ratios = [c / r for c, r in zip(per_repeat["closed"], per_repeat[reference])]
+            row[name] = statistics.median(ratios)
+            row[f"{name}_ci95"] = median_interval(ratios)
     for tick in ("jax", "numba"):  # native: the tick the preset does not use, measured beside it
         other = row.get(f"closed_loop_{tick}_tick_steps_per_s")
         if other is not None:
             row[f"ratio_{tick}_tick"] = other / raw if raw else None
     cpu = {name: median_cpu_us_per_step(s) for name, s in samples.items()}
-    raw_cpu = [cpu[k] for k in ("raw", "raw_batch", "raw_compiled") if k in cpu]
+    raw_cpu = [cpu[k] for k in RAW_MEASURES if k in cpu]
     # Physics CPU time per step (the cheaper loop) over closed-loop CPU time per step: the ratio a machine with
     # no other load would give, robust to other processes taking the CPU.
     row["cpu_ratio"] = min(raw_cpu) / cpu["closed"] if raw_cpu and "closed" in cpu else None
@@ -436,7 +475,7 @@ def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
 
 def print_table(rows: list[dict]) -> None:
     header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "tick by tick", "pipelined",
-              "generation", "ratio", "other ratio", "ratio_replay", "compile s")
+              "generation", "ratio", "paired", "other ratio", "ratio_replay", "compile s")
     print(" | ".join(f"{h:>11}" for h in header))
     for row in rows:
         tick = row.get("native_tick", "-")
@@ -447,6 +486,7 @@ def print_table(rows: list[dict]) -> None:
                  _fmt(row.get("closed_loop_numba_ticks_steps_per_s")),
                  _fmt(row.get("closed_loop_pipelined_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
+                 _fmt(row.get("ratio_paired"), digits=3),
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),
                  _fmt(row.get("compile_s"), digits=1))
         print(" | ".join(f"{c:>11}" for c in cells), flush=True)

@@ -55,6 +55,24 @@ def test_throughput_mjx_writes_rows(tmp_path):
     assert row["raw_steps_per_s"] is None and row["ratio"] is None  # not measured, not invented
 
 
+def test_throughput_episode_steps_config_keeps_the_presets_episode():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        import throughput
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    preset = config_lib.load_config("walk", [])
+    own = throughput.load_config(throughput.parse_args(["--config", "walk", "--episode-steps", "config"]), 6, 500)
+    assert own.env.episode_steps == preset.env.episode_steps != 500 and own.es.population_size == 6
+    default = throughput.load_config(throughput.parse_args(["--config", "walk"]), 6, 500)
+    assert default.env.episode_steps == 500
+    given = throughput.load_config(throughput.parse_args(["--config", "walk", "--episode-steps", "40"]), 6, 500)
+    assert given.env.episode_steps == 40
+    for bad in ("0", "-4", "preset"):
+        with pytest.raises(SystemExit):
+            throughput.parse_args(["--episode-steps", bad])
+
+
 def test_latency_writes_rows(tmp_path):
     rows = _run("latency", "--ticks", "50", "--warmup", "5", "--repeats", "1", tmp_path=tmp_path)
     assert {row["path"] for row in rows} == {"jax_jit", "numpy_export"}

@@ -247,7 +247,7 @@ class Kernel:
         with _episode_threads(num_threads):
             _rollout(first_tick, num_ticks, substeps, physics_dt, start_time, sims.functions, sims.model_address,
                      sims.pointers, sims.sizes, state.thetas, state.fs, state.ist, *state.episode, self.scratch,
-                     sims.clocks, spec.fconst, spec.iconst, spec.joint_qpos, spec.joint_qvel, spec.foot_sites,
+                     spec.fconst, spec.iconst, spec.joint_qpos, spec.joint_qvel, spec.foot_sites,
                      spec.servo_ids, spec.torque_limit, spec.kp, spec.input_low, spec.input_range, spec.output_low,
                      spec.output_range, spec.weights, spec.layer_sizes, spec.bias_offset, spec.kernel_offset)
 
@@ -298,7 +298,6 @@ class Simulations:
                                    d.xfrc_applied.ctypes.data, d.site_xpos.ctypes.data, d.subtree_com.ctypes.data]
                                   for d in self.datas], np.uint64)
         self.sizes = np.array([model.nq, model.nv, model.nu, model.nsite, model.nbody], np.int64)
-        self.clocks = np.zeros(num_envs)  # mj_getState writes each simulation's time here
 
     def reset(self, qpos: np.ndarray, qvel: np.ndarray | None = None, num_threads: int = 0) -> None:
         """Every simulation at (qpos, qvel) with zero controls and forces, forward dynamics computed
@@ -711,20 +710,20 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _rollout(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes, thetas, fs,
-             ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, clocks, fc, ic, joint_qpos, joint_qvel, foot_sites,
+             ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel, foot_sites,
              servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
              bias_offset, kernel_offset):
     """Whole episodes (`_episode`), one simulation per loop iteration, on any thread."""
     for b in numba.prange(thetas.shape[0]):
         _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers[b], sizes,
                  thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b], push_dur[b], push_f[b], scratch[b],
-                 clocks[b:b + 1], fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base,
+                 fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base,
                  input_low, input_range, output_low, output_range, weights, layer_sizes, bias_offset, kernel_offset)
 
 
 @numba.njit(cache=True)
 def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, p, sizes, theta, row, ist,
-             cmd_t, cmd, push_t, push_dur, push_f, w, clock, fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids,
+             cmd_t, cmd, push_t, push_dur, push_f, w, fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids,
              torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
              bias_offset, kernel_offset):
     """One simulation, tick after tick: `_tick_one` on its MjData's arrays (addresses p), then `substeps`
@@ -739,6 +738,7 @@ def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions,
     xfrc = numba.carray(_as_pointer(p[P_XFRC]), (nbody, 6), np.float64)
     site_xpos = numba.carray(_as_pointer(p[P_SITE_XPOS]), (nsite, 3), np.float64)
     subtree_com = numba.carray(_as_pointer(p[P_SUBTREE_COM]), (nbody, 3), np.float64)
+    clock = np.zeros(1)  # mj_getState writes the simulation's time here
     expected_time = start_time
     for k in range(num_ticks):
         _call_get_time(get_state, model, data, clock.ctypes.data)
