@@ -46,8 +46,8 @@ import sys
 import time
 from typing import Callable
 
-MEASURES = ("raw", "replay", "closed", "generation")  # raw: on native, raw_batch and raw_compiled
-# The physics-alone loops whose faster one is "raw": MJX's one, native's two (see above).
+MEASURES = ("raw", "replay", "closed", "generation")
+# The physics-alone loops whose faster one is "raw": MJX's "raw", native's "raw_batch" and "raw_compiled".
 RAW_MEASURES = ("raw", "raw_batch", "raw_compiled")
 
 
@@ -129,8 +129,9 @@ def measure_all(measures: dict[str, Callable[[], int]], repeats: int) -> tuple[f
     speeding up or slowing down favours no measure): (load average before, samples, median rates)."""
     load_before = loadavg()
     samples = {name: [] for name in measures}
+    order = list(measures)
     for repeat in range(repeats):
-        for name in (list(measures) if repeat % 2 == 0 else list(measures)[::-1]):
+        for name in (order if repeat % 2 == 0 else order[::-1]):
             samples[name].append(timed(measures[name]))
     return load_before, samples, {name: median_rate(s) for name, s in samples.items()}
 
