@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import mujoco
+import numba
 import numpy as np
 import pytest
 
@@ -139,6 +140,46 @@ def test_compiled_rollouts_equal_the_tick_by_tick_loop_bit_for_bit(variant):
     np.testing.assert_array_equal(np.stack([d.qpos for d in numba_backend._sims.datas]), tick_by_tick._qpos)
     np.testing.assert_array_equal(np.stack([d.qvel for d in numba_backend._sims.datas]), tick_by_tick._qvel)
     assert compiled.length_steps.min() < config.env.episode_steps or name == "default"  # falls ended some early
+
+
+def test_compiled_rollouts_on_two_threads_equal_one_thread_bit_for_bit():
+    """Threads take the simulations one at a time from a shared counter; which thread runs which simulation
+    changes nothing in its results."""
+    config = _config("walk_leaky")
+    one = NativeBackend(config, NUM_ENVS, 1, tick="numba")
+    two = NativeBackend(config, NUM_ENVS, 2, model=one.model, tick="numba")
+    thetas = _population(one)
+    episodes = one._episodes(jax.random.split(jax.random.PRNGKey(17), NUM_ENVS))
+    expected, got = one.rollout(thetas, episodes), two.rollout(thetas, episodes)
+    for field in ("total_return", "terms", "length_steps", "diverged"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
+    np.testing.assert_array_equal(np.stack([d.qpos for d in two._sims.datas]),
+                                  np.stack([d.qpos for d in one._sims.datas]))
+    assert len(set(expected.length_steps.tolist())) > 1  # episodes of different lengths: the hand-out mattered
+
+
+@numba.njit(cache=False)
+def _record_takes(counter, taken):
+    b = native_kernel._take(counter)
+    while b < taken.shape[0]:
+        taken[b] += 1
+        b = native_kernel._take(counter)
+
+
+@numba.njit(parallel=True, cache=False)
+def _take_all(num_workers, counter, taken):
+    for _ in numba.prange(num_workers):
+        _record_takes(counter, taken)
+
+
+@pytest.mark.parametrize("num_items", [1, 3, 257])
+def test_the_shared_counter_hands_out_every_simulation_once(num_items):
+    with native_kernel._episode_threads(0) as threads:
+        for num_workers in sorted({1, threads, threads + 2}):
+            counter, taken = np.zeros(1, np.int64), np.zeros(num_items, np.int64)
+            _take_all(num_workers, counter, taken)
+            np.testing.assert_array_equal(taken, np.ones(num_items, np.int64))
+            assert counter[0] == num_items + num_workers  # each worker's last take found nothing left
 
 
 def test_the_compiled_physics_steps_as_the_batch_does():

@@ -7,8 +7,8 @@ the native batch sizes the XLA tick is about 100 small kernels with a fixed cost
 about 2 us per simulation on one core, which leaves the physics threads waiting for 25 to 40 % of the time
 (benchmarks/RESULTS.md).
 
-Two loops run it. `Kernel.rollout` (`_rollout`) runs whole episodes: each simulation, one per loop
-iteration on any of the threads, ticks its controller and steps its own MjData (`Simulations`) through
+Two loops run it. `Kernel.rollout` (`_rollout`) runs whole episodes: each simulation, taken by the next
+free thread, ticks its controller and steps its own MjData (`Simulations`) through
 MuJoCo's C functions mj_step2 and mj_step1, called from the compiled code, tick after tick until its robot
 falls or the episode ends. Nothing returns to Python during a rollout, and the simulation a core is on
 keeps its data in that core's caches. `Kernel.tick` (`_tick`) runs one tick of every simulation of a
@@ -244,10 +244,10 @@ class Kernel:
         caches. Updates state; the simulations end where their robots fell or the episode ended. start_time:
         the simulations' time at first_tick (a finite robot's time matches it to half a physics step)."""
         spec = self.spec
-        with _episode_threads(num_threads):
-            _rollout(first_tick, num_ticks, substeps, physics_dt, start_time, sims.functions, sims.model_address,
-                     sims.pointers, sims.sizes, state.thetas, state.fs, state.ist, *state.episode, self.scratch,
-                     spec.fconst, spec.iconst, spec.joint_qpos, spec.joint_qvel, spec.foot_sites,
+        with _episode_threads(num_threads) as threads:
+            _rollout(threads, first_tick, num_ticks, substeps, physics_dt, start_time, sims.functions,
+                     sims.model_address, sims.pointers, sims.sizes, state.thetas, state.fs, state.ist, *state.episode,
+                     self.scratch, spec.fconst, spec.iconst, spec.joint_qpos, spec.joint_qvel, spec.foot_sites,
                      spec.servo_ids, spec.torque_limit, spec.kp, spec.input_low, spec.input_range, spec.output_low,
                      spec.output_range, spec.weights, spec.layer_sizes, spec.bias_offset, spec.kernel_offset)
 
@@ -315,23 +315,24 @@ class Simulations:
     def step(self, num_ticks: int, substeps: int, num_threads: int = 0) -> None:
         """Physics alone through `_rollout`'s loop: num_ticks times substeps steps of every simulation with the
         controls as they are (the benchmarks' raw physics on this path)."""
-        with _episode_threads(num_threads):
-            _physics(num_ticks * substeps, self.functions, self.model_address, self.pointers)
+        with _episode_threads(num_threads) as threads:
+            _physics(threads, num_ticks * substeps, self.functions, self.model_address, self.pointers)
 
 
 @contextlib.contextmanager
 def _episode_threads(num_threads: int):
-    """num_threads numba threads (0, or more than numba has: all) that take the simulations one at a time, so
-    that a thread whose robots fell early takes more of the others' (numba's default splits the loop into equal
-    parts)."""
+    """Runs the parallel loops inside on num_threads numba threads (0, or more than numba has: all); yields
+    that number. numba splits a parallel loop into equal, contiguous parts, one per thread, whatever
+    `numba.set_parallel_chunksize` says (seen with the omp and workqueue layers), so the loops whose
+    iterations differ in cost (`_rollout`: robots fall at different times) run one iteration per thread,
+    each taking the simulations one at a time from a shared counter (`_take`)."""
     previous_threads = numba.get_num_threads()
     available = numba.config.NUMBA_NUM_THREADS
-    numba.set_num_threads(min(num_threads, available) if num_threads > 0 else available)
-    previous_chunk = numba.set_parallel_chunksize(1)
+    threads = min(num_threads, available) if num_threads > 0 else available
+    numba.set_num_threads(threads)
     try:
-        yield
+        yield threads
     finally:
-        numba.set_parallel_chunksize(previous_chunk)
         numba.set_num_threads(previous_threads)
 
 
@@ -345,6 +346,19 @@ def _as_pointer(typingctx, address):
         return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
 
     return types.voidptr(address), codegen
+
+
+@intrinsic
+def _take(typingctx, counter):
+    """Atomically counter[0] += 1; returns the value before (the index of the next simulation to run)."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        first = context.make_array(signature.args[0])(context, builder, args[0]).data
+        return builder.atomic_rmw("add", first, ir.Constant(ir.IntType(64), 1), "monotonic")
+
+    return types.int64(counter), codegen
 
 
 @intrinsic
@@ -709,16 +723,33 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
 # array write to the state past mj_resetData (seen, and caught by the tests). A call to a helper stays in place.
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _rollout(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes, thetas, fs,
-             ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel, foot_sites,
-             servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
-             bias_offset, kernel_offset):
-    """Whole episodes (`_episode`), one simulation per loop iteration, on any thread."""
-    for b in numba.prange(thetas.shape[0]):
+def _rollout(num_workers, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
+             thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
+             foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights,
+             layer_sizes, bias_offset, kernel_offset):
+    """Whole episodes (`_episode`) on num_workers threads, one loop iteration each, that take the simulations
+    one at a time (`_worker`), so that a thread whose robots fell early runs more of the others."""
+    counter = np.zeros(1, np.int64)
+    for _ in numba.prange(num_workers):
+        _worker(counter, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
+                thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
+                foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range,
+                weights, layer_sizes, bias_offset, kernel_offset)
+
+
+@numba.njit(cache=True)
+def _worker(counter, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
+            thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
+            foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights,
+            layer_sizes, bias_offset, kernel_offset):
+    """One thread of `_rollout`: the episode of the next simulation nobody has taken, until none is left."""
+    b = _take(counter)
+    while b < thetas.shape[0]:
         _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers[b], sizes,
                  thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b], push_dur[b], push_f[b], scratch[b],
                  fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base,
                  input_low, input_range, output_low, output_range, weights, layer_sizes, bias_offset, kernel_offset)
+        b = _take(counter)
 
 
 @numba.njit(cache=True)
@@ -759,10 +790,20 @@ def _steps(num_steps, step1, step2, model, data):
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def _physics(num_steps, functions, model, pointers):
-    """`_rollout` without the controller: num_steps physics steps (mj_step2, mj_step1) of every simulation."""
-    for b in numba.prange(pointers.shape[0]):
+def _physics(num_workers, num_steps, functions, model, pointers):
+    """`_rollout` without the controller: num_steps physics steps (mj_step2, mj_step1) of every simulation,
+    handed out in the same way."""
+    counter = np.zeros(1, np.int64)
+    for _ in numba.prange(num_workers):
+        _physics_worker(counter, num_steps, functions, model, pointers)
+
+
+@numba.njit(cache=True)
+def _physics_worker(counter, num_steps, functions, model, pointers):
+    b = _take(counter)
+    while b < pointers.shape[0]:
         _steps(num_steps, functions[_MJ_STEP1], functions[_MJ_STEP2], model, pointers[b, P_DATA])
+        b = _take(counter)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
