@@ -34,6 +34,9 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from hzd_mjx.config import PolicyConfig
+from hzd_mjx.policy import count_params
+
 PREFIX = "gen_"
 _NAME = re.compile(rf"^{PREFIX}(\d+)$")  # orbax's temporaries (gen_000120.orbax-checkpoint-tmp-...) never match
 _RESERVED = ("generation", "num_params", "params_sha256", "state_sha256", "state_spec", "has_state")
@@ -118,15 +121,18 @@ class _NotThisState(CheckpointError):
     """The checkpoint is intact but cannot fill the given template (parameters only, or another state)."""
 
 
-def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = False) -> tuple[np.ndarray, Any, dict, dict]:
+def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = False,
+          num_params: int | None = None) -> tuple[np.ndarray, Any, dict, dict]:
     """Reads and verifies one checkpoint directory -> (mean, state or None, config, metadata).
 
     state_template: restore the state into this pytree's structure. raw_state: restore it as
-    saved (nested dicts), only to check it is readable. Raises on damage (any exception but
-    _NotThisState).
+    saved (nested dicts), only to check it is readable. num_params: the parameter count expected,
+    checked before any array is read. Raises on damage (any exception but _NotThisState).
     """
     checkpointer = _checkpointer()
     metadata = checkpointer.restore(path.resolve(), args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))["metadata"]
+    if num_params is not None and metadata["num_params"] != num_params:
+        raise _NotThisState(f"checkpoint: {path}: holds {metadata['num_params']} parameters, the config's policy has {num_params}")
     items = {"params": ocp.args.StandardRestore(), "config": ocp.args.JsonRestore()}
     if state_template is not None:
         if not metadata["has_state"]:
@@ -241,11 +247,12 @@ class CheckpointManager:
             shutil.rmtree(self.path(old))
         return path
 
-    def restore_latest(self, template: Any) -> tuple[Any, dict, dict]:
+    def restore_latest(self, template: Any, num_params: int | None = None) -> tuple[Any, dict, dict]:
         """The newest valid checkpoint's (state, config_dict, metadata); reads only.
 
         template: a pytree like the saved state (e.g. a freshly initialised one); restored leaves
-        take its kinds (typed keys are rewrapped, jax arrays get its shardings). A damaged
+        take its kinds (typed keys are rewrapped, jax arrays get its shardings). num_params: the
+        caller's policy size; a checkpoint of another size is refused naming both counts. A damaged
         checkpoint is reported with a warning naming it and the previous one is tried (the next
         `save` of that generation moves the damaged one aside). Raises CheckpointError if none is
         valid, or at once if the newest intact one does not fit the template.
@@ -253,7 +260,7 @@ class CheckpointManager:
         for generation in reversed(self.generations()):
             path = self.path(generation)
             try:
-                _, state, config_dict, metadata = _read(path, template)
+                _, state, config_dict, metadata = _read(path, template, num_params=num_params)
                 return state, config_dict, metadata
             except _NotThisState:
                 raise
@@ -283,8 +290,22 @@ def resolve_checkpoint(path: str | pathlib.Path) -> pathlib.Path:
     raise CheckpointError(f"checkpoint: no valid checkpoint in {path}")
 
 
+def _config_num_params(config_dict: Any) -> int | None:
+    """The parameter count of the policy a saved config describes; None if it has no policy section."""
+    policy = config_dict.get("policy") if isinstance(config_dict, dict) else None
+    if not isinstance(policy, dict):
+        return None
+    hidden_sizes = policy.get("hidden_sizes", PolicyConfig().hidden_sizes)
+    if not isinstance(hidden_sizes, (list, tuple)) or not all(isinstance(h, int) for h in hidden_sizes):
+        return None  # not a valid config: from_dict says why
+    return count_params(tuple(hidden_sizes))
+
+
 def load_params(path: str | pathlib.Path) -> tuple[np.ndarray, dict, dict]:
-    """(mean (P,) float32, config_dict, metadata) of a checkpoint or run directory, without a template."""
+    """(mean (P,) float32, config_dict, metadata) of a checkpoint or run directory, without a template.
+
+    Raises CheckpointError if the saved config's policy (policy.hidden_sizes) has another parameter count.
+    """
     resolved = resolve_checkpoint(path)
     try:
         mean, _, config_dict, metadata = _read(resolved)
@@ -292,6 +313,10 @@ def load_params(path: str | pathlib.Path) -> tuple[np.ndarray, dict, dict]:
         raise
     except Exception as error:  # noqa: BLE001
         raise CheckpointError(f"checkpoint: {resolved}: cannot be read ({type(error).__name__})") from None
+    expected = _config_num_params(config_dict)
+    if expected is not None and mean.shape[0] != expected:
+        raise CheckpointError(f"checkpoint: {resolved}: holds {mean.shape[0]} parameters, its config's policy "
+                              f"(policy.hidden_sizes) has {expected}")
     return mean, config_dict, metadata
 
 

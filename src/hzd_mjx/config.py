@@ -1,13 +1,16 @@
 """Typed, frozen configuration: nested dataclasses loaded from YAML presets, overridable by `a.b=v`.
 
 A preset (configs/NAME.yaml) only lists what differs from the defaults below. Unknown keys and bad
-values raise `ConfigError` with a one-line message naming the key, before anything is compiled.
+values raise `ConfigError` with a one-line message naming the key, before anything is compiled. Float
+fields take every usual notation (5e-4 and 1e3 too, which YAML 1.1 reads as strings) and must be finite.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
+import re
 import types
 import typing
 from typing import Any
@@ -60,11 +63,13 @@ class EnvConfig:
     def check(self, prefix: str = "env") -> None:
         _check(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
         _check(self.physics_dt_s > 0, f"{prefix}.physics_dt_s", "must be > 0")
-        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s", "must be >= physics_dt_s")
+        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s", f"must be >= {prefix}.physics_dt_s ({self.physics_dt_s:g})")
         ratio = self.control_dt_s / self.physics_dt_s
-        _check(abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s", "must be a whole multiple of physics_dt_s")
+        _check(math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s",
+               f"must be a whole multiple of {prefix}.physics_dt_s ({self.physics_dt_s:g})")
         _check(self.episode_steps > 0, f"{prefix}.episode_steps", "must be > 0")
-        _check(self.episode_steps % self.substeps == 0, f"{prefix}.episode_steps", f"must be a multiple of the {self.substeps} physics steps per control tick")
+        _check(self.episode_steps % self.substeps == 0, f"{prefix}.episode_steps",
+               f"must be a multiple of the {self.substeps} physics steps per control tick ({prefix}.control_dt_s / {prefix}.physics_dt_s)")
         _check(self.solver_iterations >= 1, f"{prefix}.solver_iterations", "must be >= 1")
         _check(self.ls_iterations >= 1, f"{prefix}.ls_iterations", "must be >= 1")
         for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
@@ -74,6 +79,8 @@ class EnvConfig:
         _check(self.push_duration_s >= 0, f"{prefix}.push_duration_s", "must be >= 0")
         _check(self.init_joint_noise_rad >= 0, f"{prefix}.init_joint_noise_rad", "must be >= 0")
         _check(self.init_height_noise_m >= 0, f"{prefix}.init_height_noise_m", "must be >= 0")
+        _check(0 < self.max_abs_angle_rad <= math.pi, f"{prefix}.max_abs_angle_rad", f"must be in (0, pi], got {self.max_abs_angle_rad!r}")
+        _check(self.min_foot_distance_m >= 0, f"{prefix}.min_foot_distance_m", f"must be >= 0, got {self.min_foot_distance_m!r}")
 
     @property
     def substeps(self) -> int:
@@ -204,7 +211,7 @@ class ControllerConfig:
             value = getattr(self, name)
             _check(0.0 <= value < 1.0, f"{prefix}.{name}", f"must be in [0, 1), got {value!r}")
             _check(value == 0.0 or self.step_end_posture == "nominal", f"{prefix}.{name}",
-                   f"acts on the carried end posture, so it needs step_end_posture: nominal (got {self.step_end_posture!r})")
+                   f"acts on the carried end posture, so it needs {prefix}.step_end_posture: nominal (got {self.step_end_posture!r})")
         _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
         _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):
@@ -281,10 +288,11 @@ class ESConfig:
         _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size", f"must be an even number >= 2, got {self.population_size}")
         _check(self.sigma > 0, f"{prefix}.sigma", f"must be > 0, got {self.sigma}")
         _check(0 < self.sigma_decay <= 1, f"{prefix}.sigma_decay", "must be in (0, 1]")
-        _check(self.sigma_min >= 0, f"{prefix}.sigma_min", "must be >= 0")
+        _check(0 <= self.sigma_min <= self.sigma, f"{prefix}.sigma_min", f"must be in [0, {prefix}.sigma] = [0, {self.sigma:g}], got {self.sigma_min:g}")
         _check(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
         _check(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
-        _check(self.learning_rate_min >= 0, f"{prefix}.learning_rate_min", "must be >= 0")
+        _check(0 <= self.learning_rate_min <= self.learning_rate, f"{prefix}.learning_rate_min",
+               f"must be in [0, {prefix}.learning_rate] = [0, {self.learning_rate:g}], got {self.learning_rate_min:g}")
         _check(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
         _check(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
         _check(self.output_bias_sigma_scale > 0, f"{prefix}.output_bias_sigma_scale", "must be > 0")
@@ -309,6 +317,7 @@ class TrainConfig:
     def check(self, prefix: str = "train") -> None:
         _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
         _check(self.num_generations >= 1, f"{prefix}.num_generations", "must be >= 1")
+        _check(-2**63 <= self.seed < 2**63, f"{prefix}.seed", "must fit in a signed 64-bit integer (JAX's PRNG seed)")
         _check(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
         _check(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
         _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
@@ -327,6 +336,12 @@ class Config:
     def check(self) -> None:
         for field in dataclasses.fields(self):
             getattr(self, field.name).check(field.name)
+        # The policy clips its inputs to these ranges: a command outside would look like the nearest one in range.
+        for command, observed in (("command_vx_range", "vx_range_mps"), ("command_vy_range", "vy_range_mps")):
+            low, high = getattr(self.env, command)
+            observed_low, observed_high = getattr(self.policy, observed)
+            _check(observed_low <= low and high <= observed_high, f"env.{command}",
+                   f"{[low, high]} must lie inside policy.{observed} {[observed_low, observed_high]}, the policy's input range")
         if self.train.native_tick == "numba":  # backends/native_kernel.py keeps each layer's activations in 64 floats
             _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
@@ -334,6 +349,10 @@ class Config:
 
 # ---------------------------------------------------------------------------------------------
 # Loading, overrides, saving.
+
+
+# Float notations YAML 1.1 leaves as strings (5e-4, 1e3, -.5, inf) besides those it reads as floats.
+_FLOAT = re.compile(r"[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|inf|infinity|nan)", re.IGNORECASE)
 
 
 def _coerce(value: Any, annotation: Any, key: str) -> Any:
@@ -346,8 +365,14 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
         return value
     if annotation is float:
-        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key, f"expected a number, got {value!r}")
-        return float(value)
+        number = float(value) if isinstance(value, str) and _FLOAT.fullmatch(value) else value
+        _check(isinstance(number, (int, float)) and not isinstance(number, bool), key, f"expected a number, got {value!r}")
+        try:
+            number = float(number)
+        except OverflowError:  # an integer beyond float's range
+            number = math.inf
+        _check(math.isfinite(number), key, f"must be a finite number, got {value!r}")
+        return number
     if annotation is str:
         _check(isinstance(value, str), key, f"expected a string, got {value!r}")
         return value
@@ -389,14 +414,23 @@ def _merge(base: dict, update: dict) -> dict:
     return merged
 
 
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
 def parse_override(text: str) -> dict:
     """'es.sigma=0.05' -> {'es': {'sigma': 0.05}} (the value is parsed as YAML)."""
     if "=" not in text:
         raise ConfigError(f"config: override {text!r}: expected KEY=VALUE, e.g. es.sigma=0.05")
     key, raw = text.split("=", 1)
-    value = yaml.safe_load(raw) if raw.strip() else ""
+    key = key.strip()
+    if not _KEY.fullmatch(key):
+        raise ConfigError(f"config: override {text!r}: expected KEY=VALUE with a dotted KEY, e.g. es.sigma=0.05")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except (yaml.YAMLError, ValueError, RecursionError) as error:  # ValueError: an integer of > 4300 digits
+        raise ConfigError(f"config: {key}: the value {raw!r} is not valid YAML ({error.__class__.__name__})") from None
     out: dict = value
-    for part in reversed(key.strip().split(".")):
+    for part in reversed(key.split(".")):
         out = {part: out}
     return out
 
@@ -426,12 +460,14 @@ PRESET_DIR = pathlib.Path(__file__).resolve().parents[2] / "configs"
 def resolve_preset(name_or_path: str | pathlib.Path) -> pathlib.Path:
     """A YAML path, or the name of a preset in configs/ ('smoke' -> configs/smoke.yaml)."""
     path = pathlib.Path(name_or_path)
-    if path.exists():
+    if path.exists() and not path.is_dir():
         return path
     for directory in (PRESET_DIR, pathlib.Path.cwd() / "configs"):
         candidate = directory / f"{name_or_path}.yaml"
-        if candidate.exists():
+        if candidate.is_file():
             return candidate
+    if path.is_dir():
+        raise ConfigError(f"config: {path}: is a directory, not a YAML file or a preset name")
     raise ConfigError(f"config: no such config file or preset: {name_or_path}")
 
 
@@ -442,7 +478,9 @@ def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequen
         resolved = resolve_preset(path)
         try:
             loaded = yaml.safe_load(resolved.read_text())
-        except yaml.YAMLError as error:
+        except (OSError, UnicodeDecodeError) as error:
+            raise ConfigError(f"config: {resolved}: cannot be read ({error.__class__.__name__})") from None
+        except (yaml.YAMLError, ValueError, RecursionError) as error:
             raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
         data = loaded or {}
         _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")

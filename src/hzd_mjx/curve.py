@@ -8,6 +8,7 @@ Reads RUN_DIR/metrics.jsonl (one record per generation, written by `python -m hz
 RUN_DIR/config.yaml (for the physics step, so that episode lengths are in seconds). With several run
 directories (the stages of a training that warm-starts each from the previous one), the generations
 continue from one to the next and a dashed line marks where each stage begins.
+Exit status: 0 done, 1 writing the PNG failed, 2 bad input (options, run directories); errors are one line.
 """
 
 from __future__ import annotations
@@ -17,11 +18,15 @@ import pathlib
 import sys
 
 from hzd_mjx import config as config_lib
+from hzd_mjx import usage
 from hzd_mjx.trainer import CONFIG_FILE, METRICS_FILE, read_metrics
 
 
 def _read_stage(run_dir: pathlib.Path) -> tuple[list[dict], float | None]:
-    records = read_metrics(run_dir)
+    try:
+        records = read_metrics(run_dir)
+    except (ValueError, OSError) as error:  # a damaged or unreadable metrics.jsonl
+        raise config_lib.ConfigError(f"curve: {error}") from None
     if not records:
         raise config_lib.ConfigError(f"curve: {run_dir / METRICS_FILE}: no metrics records (not a training run?)")
     dt = None
@@ -31,18 +36,20 @@ def _read_stage(run_dir: pathlib.Path) -> tuple[list[dict], float | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hzd_mjx.curve", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    parser = usage.ArgumentParser(prog="python -m hzd_mjx.curve", description=__doc__.splitlines()[0],
+                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="training run directories (hold metrics.jsonl), in order")
     parser.add_argument("--out", help="the PNG to write (default: the last RUN_DIR/training_curve.png)")
     parser.add_argument("--title", default="", help="figure title")
-    args = parser.parse_args(argv)
-    run_dirs = [pathlib.Path(d) for d in args.run_dirs]
     try:
+        args = parser.parse_args(argv)
+        run_dirs = [pathlib.Path(d) for d in args.run_dirs]
         stages = [_read_stage(d) for d in run_dirs]
-    except config_lib.ConfigError as error:
+        out = pathlib.Path(args.out) if args.out else run_dirs[-1] / "training_curve.png"
+        usage.check_writable_file(out, "--out")
+    except (usage.UsageError, config_lib.ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2
+        return usage.EXIT_USAGE
     from hzd_mjx.evaluate import plots
 
     records, dts, starts, offset = [], [], [], 0
@@ -53,9 +60,12 @@ def main(argv: list[str] | None = None) -> int:
         dts += [dt] * len(stage)
         offset = records[-1]["generation"]
     per_record_dt = None if any(dt is None for dt in dts) else dts
-    out = pathlib.Path(args.out) if args.out else run_dirs[-1] / "training_curve.png"
-    plots.plot_training(records, out, physics_dt_s=per_record_dt, title=args.title,
-                        stage_starts=starts if len(stages) > 1 else ())
+    try:
+        plots.plot_training(records, out, physics_dt_s=per_record_dt, title=args.title,
+                            stage_starts=starts if len(stages) > 1 else ())
+    except OSError as error:
+        print(f"error: --out: {error}", file=sys.stderr)
+        return usage.EXIT_FAILURE
     what = f"{len(stages)} stages, " if len(stages) > 1 else ""
     print(f"{out}: {what}{len(records)} generations, last mean return {records[-1]['mean_return']:.1f}")
     return 0

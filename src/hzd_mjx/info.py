@@ -5,6 +5,8 @@
     python -m hzd_mjx.info --variant feet          # the training collision model
     python -m hzd_mjx.info --export-xml cassie.xml # an MJCF to open in MuJoCo's viewer
     python -m hzd_mjx.info --checkpoint runs/smoke # adds checkpoint.generation, .best_return, .params_sha256
+
+Exit status: 0 done, 1 writing --export-xml failed, 2 bad input (options, the checkpoint); errors are one line.
 """
 
 from __future__ import annotations
@@ -12,8 +14,11 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
+import math
 import pathlib
 import sys
+
+from hzd_mjx import usage
 
 PACKAGES = ("hzd_mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numba",
             "numpy")
@@ -87,13 +92,21 @@ def _print_human(info: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hzd_mjx.info", description=__doc__.splitlines()[0])
+    parser = usage.ArgumentParser(prog="python -m hzd_mjx.info", description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print JSON")
     parser.add_argument("--variant", choices=("full", "feet"), default="full", help="collision model (default full)")
     parser.add_argument("--timestep", type=float, default=0.0005, help="physics timestep, s (default 0.0005)")
     parser.add_argument("--export-xml", metavar="FILE", help="write the model as MJCF to FILE")
     parser.add_argument("--checkpoint", metavar="PATH", help="a checkpoint or run directory to describe")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+        if not (math.isfinite(args.timestep) and args.timestep > 0):
+            raise usage.UsageError(f"--timestep: must be a finite number > 0, got {args.timestep}")
+        if args.export_xml:
+            usage.check_writable_file(args.export_xml, "--export-xml")
+    except usage.UsageError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return usage.EXIT_USAGE
 
     info = {"model": model_section(args.variant, args.timestep), "versions": versions_section(), "jax": jax_section(),
             "policy": policy_section()}
@@ -104,12 +117,16 @@ def main(argv: list[str] | None = None) -> int:
             info["checkpoint"] = checkpoint_section(args.checkpoint)
         except (CheckpointError, FileNotFoundError, ValueError) as error:
             print(f"error: --checkpoint: {error}", file=sys.stderr)
-            return 2
+            return usage.EXIT_USAGE
     if args.export_xml:
         from hzd_mjx.robot import cassie
 
         path = pathlib.Path(args.export_xml)
-        path.write_text(cassie.make_spec(args.variant, args.timestep).to_xml())
+        try:
+            path.write_text(cassie.make_spec(args.variant, args.timestep).to_xml())
+        except OSError as error:
+            print(f"error: --export-xml: {error}", file=sys.stderr)
+            return usage.EXIT_FAILURE
         info["exported_xml"] = str(path)
     if args.json:
         print(json.dumps(info, indent=2))

@@ -4,11 +4,13 @@
     python -m hzd_mjx.train --config configs/smoke.yaml --run-dir runs/smoke
     python -m hzd_mjx.train --config paper es.sigma=0.05 train.num_generations=500
     python -m hzd_mjx.train --run-dir runs/smoke --resume        # continue exactly where it stopped
+    python -m hzd_mjx.train --config smoke --run-dir runs/smoke --resume   # the same: --config must match config.yaml
     python -m hzd_mjx.train --config cpu --coordinator 10.0.0.1:1234 --num-processes 2 --process-id 0
 
 Overrides are KEY=VALUE with dotted keys of the config (configs/*.yaml show them). Ctrl-C (or SIGTERM)
 finishes the current generation and saves a checkpoint. Metrics go to RUN_DIR/metrics.jsonl and
 RUN_DIR/tensorboard; checkpoints to RUN_DIR/gen_NNNNNN/; the resolved config to RUN_DIR/config.yaml.
+Exit status: 0 done, 1 training failed, 2 bad input (options, config, checkpoints), 130 aborted; errors are one line.
 """
 
 from __future__ import annotations
@@ -19,15 +21,16 @@ import sys
 import time
 
 from hzd_mjx import config as config_lib
+from hzd_mjx import usage
 from hzd_mjx.checkpoint import CheckpointError
 
 DEFAULT_CPU_PRESET = "cpu"
 DEFAULT_GPU_PRESET = "gpu"
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m hzd_mjx.train", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+def build_parser() -> argparse.ArgumentParser:
+    parser = usage.ArgumentParser(prog="python -m hzd_mjx.train", description=__doc__.splitlines()[0],
+                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. es.sigma=0.05")
     parser.add_argument("--config", help="a YAML file or a preset name in configs/ (default: cpu, or gpu on a GPU)")
     parser.add_argument("--run-dir", help="where checkpoints and metrics go (default: runs/<preset>-<time>)")
@@ -47,8 +50,37 @@ def _default_preset() -> str:
     return DEFAULT_GPU_PRESET if jax.default_backend() in ("gpu", "cuda", "rocm") else DEFAULT_CPU_PRESET
 
 
+def check_distributed(args: argparse.Namespace) -> None:
+    """Raises UsageError unless --coordinator is HOST:PORT (port 1..65535) and the process numbers fit it."""
+    if not args.coordinator:
+        if args.num_processes != 1 or args.process_id != 0:
+            raise usage.UsageError("--num-processes and --process-id need --coordinator HOST:PORT")
+        return
+    host, _, port = args.coordinator.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise usage.UsageError(f"--coordinator: expected HOST:PORT with a port in 1..65535, got {args.coordinator!r}")
+    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+        raise usage.UsageError(f"--process-id: must be in 0..{args.num_processes - 1} (--num-processes {args.num_processes}), "
+                               f"got {args.process_id}")
+
+
+def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two `config.to_dict` trees."""
+    keys = []
+    for name, value in a.items():
+        key = f"{prefix}{name}"
+        if isinstance(value, dict):
+            keys += _differing_keys(value, b[name], f"{key}.")
+        elif value != b[name]:
+            keys.append(key)
+    return keys
+
+
 def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib.Path]:
-    """The run's config and run directory, validated before anything is compiled."""
+    """The run's config and run directory, validated before anything is compiled.
+
+    With --resume: the run's saved config.yaml plus the overrides; a --config as well must resolve to the same.
+    """
     overrides = list(args.overrides)
     if args.backend:
         overrides.append(f"train.backend={args.backend}")
@@ -59,9 +91,14 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
         saved = run_dir / "config.yaml"
         if not saved.exists():
             raise config_lib.ConfigError(f"config: --resume: {saved} not found (is {run_dir} a run directory?)")
+        config = config_lib.load_config(saved, overrides)
         if args.config:
-            raise config_lib.ConfigError("config: --resume uses the run's saved config.yaml; pass overrides, not --config")
-        return config_lib.load_config(saved, overrides), run_dir
+            differing = _differing_keys(config_lib.to_dict(config_lib.load_config(args.config, overrides)),
+                                        config_lib.to_dict(config))
+            if differing:
+                raise config_lib.ConfigError(f"config: --resume: --config {args.config} differs from {saved} in "
+                                             f"{', '.join(differing)}; leave --config out to resume with the saved config")
+        return config, run_dir
     preset = args.config or _default_preset()
     config = config_lib.load_config(preset, overrides)
     if args.run_dir:
@@ -72,13 +109,16 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
+        check_distributed(args)
         if args.coordinator:
             from hzd_mjx.es import distributed
 
             distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         config, run_dir = resolve_config(args)
+        if args.process_id == 0:  # only process 0 writes
+            usage.check_writable_dir(run_dir, "--run-dir")
         from hzd_mjx.backends import resolve_backend
 
         backend = resolve_backend(config.train.backend)
@@ -91,10 +131,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{config.train.num_generations} generations, run dir {run_dir}")
         trainer = Trainer(config, run_dir, resume=args.resume,
                           log_fn=_line_logger if args.no_progress else None)
-        records = trainer.run(progress=not args.no_progress)
-    except (config_lib.ConfigError, CheckpointError) as error:
+    except (usage.UsageError, config_lib.ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2
+        return usage.EXIT_USAGE
+    except KeyboardInterrupt:
+        print("aborted", file=sys.stderr)
+        return 130
+    try:
+        records = trainer.run(progress=not args.no_progress)
+    except (CheckpointError, OSError) as error:
+        print(f"error: training failed: {error}", file=sys.stderr)
+        return usage.EXIT_FAILURE
     except KeyboardInterrupt:
         print("aborted", file=sys.stderr)
         return 130

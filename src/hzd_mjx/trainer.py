@@ -83,7 +83,7 @@ class Trainer:
         self.state = {"es": self.strategy.init(mean, self.es_params), "key": self.key}
         if resume:
             initial = self.state["es"]  # the schedules as this config starts them
-            self.state, saved_config, metadata = self.manager.restore_latest(template=self.state)
+            self.state, saved_config, metadata = self.manager.restore_latest(template=self.state, num_params=self.policy.num_params)
             self.key = self.state["key"]
             print(f"resumed from generation {metadata['generation']} in {self.run_dir}")
             restarted = self._restart_schedules(self.state["es"], initial, saved_config.get("es", {}))
@@ -270,13 +270,19 @@ def _progress(total: int, initial: int, enabled: bool):
 
 
 def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
-    """The metrics records of a run directory, in generation order (later lines win on resume)."""
+    """The metrics records of a run directory, in generation order (later lines win on resume).
+
+    Raises ValueError naming the file and line if a line is not a JSON record with a generation.
+    """
     path = pathlib.Path(run_dir) / METRICS_FILE
     if not path.exists():
         return []
     by_generation = {}
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
         if line.strip():
-            record = json.loads(line)
-            by_generation[record["generation"]] = record
+            try:
+                record = json.loads(line)
+                by_generation[record["generation"]] = record
+            except (ValueError, KeyError, TypeError):
+                raise ValueError(f"{path}: line {number} is not a metrics record") from None
     return [by_generation[g] for g in sorted(by_generation)]
