@@ -424,7 +424,7 @@ def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypat
     monkeypatch.setattr(suite, "_simulate_fn", lambda context: fake_simulate)
     out = tmp_path / "out"
     code = cli.main(["--checkpoint", str(tmp_path), "--out", str(out), "--scenario", "speed_vx_+0.5", "limit_cycle",
-                     "--no-progress"])
+                     "--no-progress", "--tick", "jax"])  # the task-by-task path, whose simulation the fake replaces
     assert code == 0, capsys.readouterr().err
     report = json.loads((out / "report.json").read_text())
     assert report["metadata"] == {"generation": 7} and report["eval"]["physics_dt_s"] == 0.0005
@@ -436,18 +436,22 @@ def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypat
 def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
     from hzd_mjx.checkpoint import CheckpointManager
 
+    from hzd_mjx.policy import make_policy
+
     trained = config_lib.from_dict({"env": {"physics_dt_s": 0.001, "control_dt_s": 0.002, "episode_steps": 5000}})
-    CheckpointManager(tmp_path / "run").save(3, None, np.arange(5.0), config_lib.to_dict(trained), {"best_return": 1.5})
+    saved = np.arange(float(make_policy(trained.policy).num_params))  # the checkpoint must fit its config's policy
+    CheckpointManager(tmp_path / "run").save(3, None, saved, config_lib.to_dict(trained), {"best_return": 1.5})
     seen = {}
 
     def recording_simulate(scenario, theta, config, model=None, record_qpos=False):
         seen.update(theta=np.asarray(theta), env=config.env)
-        return fake_simulate(scenario, theta, config, model, record_qpos)
+        return fake_simulate(scenario, np.arange(5.0), config, model, record_qpos)
 
     monkeypatch.setattr(suite, "_simulate_fn", lambda context: recording_simulate)
-    code = cli.main(["--checkpoint", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "--scenario", "speed_vx_+0.0", "--no-progress"])
+    code = cli.main(["--checkpoint", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "--scenario", "speed_vx_+0.0",
+                     "--no-progress", "--tick", "jax"])
     assert code == 0, capsys.readouterr().err
-    np.testing.assert_array_equal(seen["theta"], np.arange(5.0))
+    np.testing.assert_array_equal(seen["theta"], saved)
     assert (seen["env"].physics_dt_s, seen["env"].control_dt_s, seen["env"].model_variant) == (0.0005, 0.001, "full")
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["metadata"]["best_return"] == 1.5 and report["metadata"]["generation"] == 3

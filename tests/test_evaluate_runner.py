@@ -50,6 +50,8 @@ def test_builtin_suite_on_an_untrained_policy(untrained, tmp_path, capsys):
     assert list(out.glob("*.png"))
     assert set(report["max_push_N"]) == {"forward", "backward", "left", "right"}
     assert status in (0, 1)  # the Floquet analysis of a gait that falls reports an error entry
+    assert report["run"]["tick"] == "numba" and report["eval"]["tick"] == "numba"
+    assert report["run"]["batches"]["scenarios"] == [len(scenarios)] and report["run"]["wall_s"] > 0
 
 
 def test_trajectory_records_schedules_and_steps(untrained):
@@ -106,3 +108,24 @@ def test_model_xml_runs_on_the_reference_mjcf(untrained, tmp_path, reference_mod
     assert status == 0
     entry = json.loads((out / "report.json").read_text())["scenarios"]["fixed_speed"]
     assert entry["survived_s"] > 0.2
+
+
+def test_the_python_api_returns_the_report_without_files(untrained, tmp_path, monkeypatch):
+    """`suite.evaluate`: the numba kernel's batches by default, a report dict, no files; the JAX tick on request."""
+    _, theta, config = untrained
+    monkeypatch.chdir(tmp_path)
+    chosen = [Scenario("walk_short", 0.6, (Command(0.0, 0.3, 0.0),)),
+              Scenario("push_short", 0.4, (Command(0.0, 0.0, 0.0),), (Push(0.1, 0.05, (40.0, 0.0, 0.0)),))]
+    report = suite.evaluate(theta, config, chosen)
+    assert list(tmp_path.iterdir()) == []
+    assert report["run"]["tick"] == "numba" and report["run"]["batches"]["scenarios"] == [2]
+    assert report["run"]["wall_s"] > 0 and report["max_push_N"] is None
+    assert set(report["scenarios"]) == {"walk_short", "push_short"}
+    assert "csv" not in report["scenarios"]["walk_short"]
+    reference = suite.evaluate(theta, config, chosen, tick="jax")
+    assert reference["run"]["tick"] == "jax"
+    for name, entry in report["scenarios"].items():
+        assert entry["fell"] == reference["scenarios"][name]["fell"]
+        assert abs(entry["survived_s"] - reference["scenarios"][name]["survived_s"]) <= 0.002
+    with pytest.raises(ValueError, match="unknown analyses"):
+        suite.evaluate(theta, config, chosen, analyses={"floquet", "pushes"})

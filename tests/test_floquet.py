@@ -65,6 +65,24 @@ def test_per_coordinate_eps_on_a_nonlinear_map():
         jacobian(return_map, x, eps=0.0)
 
 
+def test_a_batched_map_gives_the_same_jacobian_in_one_call():
+    calls = []
+
+    def batched_map(x):  # (2,) -> (2,) and (m, 2) -> (m, 2): the nonlinear map above, row by row
+        calls.append(x.shape)
+        points = np.atleast_2d(x)
+        images = np.stack([points[:, 0] ** 2, 10.0 * np.sin(points[:, 1] / 10.0) + points[:, 0]], axis=1)
+        return images if x.ndim == 2 else images[0]
+
+    x, eps = np.array([0.5, 1.0]), np.array([1e-4, 1e-2])
+    one_by_one = jacobian(batched_map, x, eps)
+    calls.clear()
+    np.testing.assert_array_equal(jacobian(batched_map, x, eps, batched=True), one_by_one)
+    assert calls == [(4, 2)]
+    result = floquet_multipliers(batched_map, x, eps, batched=True)
+    np.testing.assert_allclose(sorted(result.multipliers.real), sorted([1.0, np.cos(0.1)]), atol=1e-6)
+
+
 def test_map_errors_are_clear():
     with pytest.raises(ValueError, match="shape"):
         floquet_multipliers(lambda x: x[:1], np.zeros(2))

@@ -275,3 +275,40 @@ def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
     assert len(seen) == 3 and isinstance(seen[0], core.Carry)  # the recorder saw the JAX task's carries
     with pytest.raises(ValueError, match="tick must be 'jax' or 'numba'"):
         NativeBackend(config, 2, 1, model=backend.model, tick="cuda")
+
+
+def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
+    """`NativeBackend.run_recorded`: recording changes no bit of the results or states; each simulation runs its
+    own number of ticks; the rows are the states the ticks read (row 0 the reset pose, row k + 1 the state after
+    row k's physics, continued by a saved start), and a fall's row is the last."""
+    name, config, ref, numba_backend, thetas = variant
+    episodes = ref._episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
+    limits = np.array([config.env.num_ticks, 50, 1, config.env.num_ticks, 120, 7])
+    plain = numba_backend.run_recorded(thetas, episodes, limits)
+    recorded = numba_backend.run_recorded(thetas, episodes, limits, capacity=int(limits.max()))
+    assert plain.recording is None
+    for field in ("total_return", "terms", "length_steps", "diverged"):
+        np.testing.assert_array_equal(getattr(recorded.result, field), getattr(plain.result, field), err_msg=field)
+    np.testing.assert_array_equal(recorded.end.qpos, plain.end.qpos)
+    # One run of the full episode gives the same results as the compiled rollout where the limit is the episode's.
+    whole = numba_backend.rollout(thetas, episodes)
+    full = limits == config.env.num_ticks
+    np.testing.assert_array_equal(recorded.result.total_return[full], whole.total_return[full])
+    record, nq = recorded.recording, numba_backend.model.nq
+    ticks_alive = recorded.result.length_steps // config.env.substeps
+    fell = record.ticks[np.arange(NUM_ENVS), np.maximum(record.length - 1, 0), native_kernel.R_ALIVE] == 0
+    np.testing.assert_array_equal(record.length, np.where(fell, ticks_alive + 1, limits))
+    np.testing.assert_array_equal(record.length <= limits, True)
+    np.testing.assert_allclose(record.state[:, 0, :nq], np.asarray(ref._initial_qpos(episodes)), atol=1e-6)
+    assert fell.any() or name == "default"
+    # Row k + 1 is where a run of k + 1 ticks stops, and a run continued from its end goes on as one run does.
+    short = numba_backend.run_recorded(thetas, episodes, 30)
+    np.testing.assert_array_equal(short.end.qpos[0], record.state[0, 30, :nq])
+    rest = numba_backend.run_recorded(thetas, episodes, 20, capacity=20, start=short.end)
+    walked = [b for b in range(NUM_ENVS) if min(record.length[b], limits[b]) >= 50]
+    assert walked
+    for b in walked:
+        np.testing.assert_array_equal(rest.recording.state[b, :20], record.state[b, 30:50])
+        np.testing.assert_array_equal(rest.recording.ticks[b, :20], record.ticks[b, 30:50])
+    commands = record.ticks[0, :record.length[0], native_kernel.R_COMMAND:native_kernel.R_COMMAND + 2]
+    assert set(map(tuple, commands.astype(np.float32))) <= set(map(tuple, np.asarray(episodes.command[0])))

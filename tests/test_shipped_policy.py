@@ -1,5 +1,6 @@
-"""The shipped policy (checkpoints/cassie_walk) walks: 10 s at a 0.5 m/s command on the full model at the
-paper's rates without falling, stepping and going forward. Its tracking figures are in its TRAINING.md."""
+"""The shipped policy (checkpoints/cassie_walk) walks the paper's fixed-speed scenario as evaluation scores it:
+0.5 m/s for 20 s on the full model at the paper's rates, on the numba kernel that trains, without a fall and
+with its per-step vx error under the target of its TRAINING.md. Its other figures are in that file."""
 
 from __future__ import annotations
 
@@ -11,17 +12,21 @@ from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.evaluate import metrics, runner, scenarios, suite
 
 SHIPPED = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
+VX_ERROR_TARGET_MPS = 0.1  # fixed speed, TRAINING.md (the paper's tracking target)
 
 
-def test_shipped_policy_walks_10_s_at_half_a_metre_per_second():
-    theta, config_dict, meta = checkpoint.load_params(SHIPPED)
+def test_shipped_policy_tracks_half_a_metre_per_second_for_20_s():
+    theta, config_dict, _ = checkpoint.load_params(SHIPPED)
     config = suite.eval_config(config_lib.from_dict(config_dict))
-    scenario = scenarios.constant_speed("ship_check", 0.5, 0.0, 10.0)
+    scenario = scenarios.builtin_scenarios()["fixed_speed"]
+    assert scenario.duration_s == 20.0 and scenario.commands[0].vx == 0.5
     traj = runner.simulate(scenario, np.asarray(theta), config)
-    assert metrics.survived_s(traj, scenario.duration_s) == scenario.duration_s, "the shipped policy fell"
-    assert not np.asarray(traj.fell, bool).any()
+    entry = suite.summarize(scenario, traj)
+    assert not entry["fell"] and entry["survived_s"] == 20.0, "the shipped policy fell"
+    error = entry["tracking_error"]
+    assert error["num_steps"] >= 20, error
+    assert error["vx_mps"] < VX_ERROR_TARGET_MPS, error
     # And it walks, forward: a policy that stands still, or steps in place, fails here.
-    distance = float(traj.pelvis_pos[-1, 0] - traj.pelvis_pos[0, 0])
-    assert distance > 1.5, f"went only {distance:.2f} m forward in 10 s at a 0.5 m/s command"
     steps = metrics.per_step_velocity(traj)
-    assert len(steps.t_start) >= 25 and steps.v[-3:, 0].mean() > 0.25, steps.v[-3:]
+    assert len(steps.t_start) >= 50 and abs(steps.v[-10:, 0].mean() - 0.5) < VX_ERROR_TARGET_MPS, steps.v[-10:]
+    assert traj.pelvis_pos[-1, 0] - traj.pelvis_pos[0, 0] > 8.0

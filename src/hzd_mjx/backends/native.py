@@ -166,6 +166,43 @@ class NativeBackend:
             carry = self._run_plain(layers, carry, episodes, ticks, recorder, inject)
         return self._finish(jax.tree.map(np.asarray, self._result(carry)))
 
+    def run_recorded(self, thetas: np.ndarray, episodes: episode_lib.Episode, num_ticks, capacity: int = 0,
+                     start: "KernelStart | None" = None) -> "KernelRun":
+        """The numba tick's compiled rollout (`tick="numba"`), each simulation for its own number of ticks,
+        with a per-tick `native_kernel.Recording` of up to `capacity` rows per simulation.
+
+        thetas: (num_envs, P); episodes: a batched Episode; num_ticks: () or (num_envs,) ints.
+        start: continue from a saved state (a `KernelRun`'s `resume_from`) instead of the episode's reset.
+        Returns the results, the recording (None for capacity 0) and where every simulation ended.
+        """
+        from hzd_mjx.backends import native_kernel
+
+        if self._sims is None:
+            raise RuntimeError("native backend: run_recorded needs tick='numba' with MuJoCo's library found")
+        thetas = jnp.asarray(thetas, jnp.float32)
+        if start is None:
+            qpos, qvel, first_tick = np.asarray(self._initial_qpos(episodes), np.float64), None, 0
+            self._sims.reset(qpos, qvel, self.batch.nthread)
+            state = self._kernel.start(thetas, self._start(thetas, episodes, *self._sims.arrays()), episodes)
+        else:
+            self._sims.reset(start.qpos, start.qvel, self.batch.nthread)
+            state = native_kernel.RolloutState(np.ascontiguousarray(np.asarray(thetas, np.float32)), start.fs.copy(),
+                                               start.ist.copy(), native_kernel.episode_arrays(episodes))
+            ticks = np.unique(np.asarray(start.tick))
+            if ticks.size != 1:
+                raise ValueError("native backend: run_recorded starts every simulation at one tick")
+            first_tick = int(ticks[0])
+        recording = (native_kernel.Recording.empty(self.num_envs, capacity, self.model.nq + self.model.nv)
+                     if capacity > 0 else None)
+        env = self.config.env
+        self._kernel.rollout(state, self._sims, first_tick, num_ticks, env.substeps, env.physics_dt_s,
+                             self.batch.nthread, record=recording)
+        qpos, qvel, _, _ = self._sims.arrays()
+        next_tick = first_tick + np.broadcast_to(np.asarray(num_ticks, np.int64), (self.num_envs,))
+        next_tick = int(next_tick[0]) if np.all(next_tick == next_tick[0]) else next_tick
+        return KernelRun(self._finish(self._kernel.result(state, env.substeps)), recording,
+                         KernelStart(qpos, qvel, state.fs.copy(), state.ist.copy(), next_tick))
+
     def _finish(self, result: core.RolloutResult) -> core.RolloutResult:
         diverged = int(np.asarray(result.diverged).sum())
         if diverged:
@@ -313,6 +350,32 @@ class NativeBackend:
             rows = slice(start, start + self.num_envs)
             results.append(self.rollout(thetas[rows], jax.tree.map(lambda x: x[rows], episodes)))
         return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelStart:
+    """A state of the numba kernel's simulations to continue from (`NativeBackend.run_recorded`)."""
+
+    qpos: np.ndarray  # (N, nq)
+    qvel: np.ndarray  # (N, nv)
+    fs: np.ndarray  # (N, native_kernel.F_SIZE) the controller's float state
+    ist: np.ndarray  # (N, native_kernel.I_SIZE) its int state
+    tick: Any  # the next tick's index (a robot that fell stays where it fell): an int, or (N,) ints where
+    #            the simulations were given different numbers of ticks
+
+    def rows(self, index) -> "KernelStart":
+        """The simulations at `index` (e.g. np.zeros(m, int) repeats simulation 0 m times)."""
+        tick = self.tick if np.ndim(self.tick) == 0 else np.asarray(self.tick)[index]
+        return KernelStart(self.qpos[index], self.qvel[index], self.fs[index], self.ist[index], tick)
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelRun:
+    """What `NativeBackend.run_recorded` returns."""
+
+    result: core.RolloutResult
+    recording: Any  # native_kernel.Recording or None
+    end: KernelStart  # every simulation where it stopped: its state after the last tick's physics
 
 
 @dataclasses.dataclass

@@ -208,6 +208,30 @@ class RolloutState:
     episode: tuple[np.ndarray, ...]  # `episode_arrays`
 
 
+# Columns of a recording's per-tick controller rows (`Recording.ticks`), float64.
+R_ALIVE, R_STANCE, R_STEP_START_T, R_FORCE, R_COMMAND, R_SIZE = 0, 1, 2, 3, 6, 8  # R_FORCE: 3, R_COMMAND: 2
+
+
+@dataclasses.dataclass
+class Recording:
+    """Preallocated per-tick records of a rollout (`Kernel.rollout(record=...)`), one row per control tick a
+    simulation ran, the tick its robot fell included. Row k of simulation b is tick first_tick + k: the state
+    the controller read (before that tick's physics) and what the tick decided."""
+
+    state: np.ndarray  # (N, T, nq + nv) float64: qpos then qvel
+    ticks: np.ndarray  # (N, T, R_SIZE) float64: alive (0/1), stance (symmetry.LEFT/RIGHT, after the swap),
+    #                    the step's start time s (float32 clock), applied pelvis force N (3), command m/s (2)
+    length: np.ndarray  # (N,) int64 rows written
+
+    @classmethod
+    def empty(cls, num_envs: int, capacity: int, state_size: int) -> "Recording":
+        return cls(np.zeros((num_envs, capacity, state_size)), np.zeros((num_envs, capacity, R_SIZE)),
+                   np.zeros(num_envs, np.int64))
+
+
+_NO_RECORDING: dict[tuple[int, int], Recording] = {}  # (num_envs, state_size) -> capacity-0 recordings
+
+
 @dataclasses.dataclass
 class Kernel:
     """The compiled tick for num_envs simulations with the constants of `spec`, and its scratch space."""
@@ -237,19 +261,27 @@ class Kernel:
             spec.kernel_offset)
         return self.alive, num_alive
 
-    def rollout(self, state: RolloutState, sims: "Simulations", first_tick: int, num_ticks: int, substeps: int,
-                physics_dt: float, num_threads: int = 0, start_time: float = 0.0) -> None:
-        """num_ticks control ticks of every simulation, from first_tick, and the physics between them, in one
-        call: each simulation runs its whole episode on one thread (`_rollout`), its data hot in that core's
-        caches. Updates state; the simulations end where their robots fell or the episode ended. start_time:
-        the simulations' time at first_tick (a finite robot's time matches it to half a physics step)."""
+    def rollout(self, state: RolloutState, sims: "Simulations", first_tick: int, num_ticks, substeps: int,
+                physics_dt: float, num_threads: int = 0, start_time: float = 0.0,
+                record: Recording | None = None) -> None:
+        """Control ticks of every simulation, from first_tick, and the physics between them, in one call: each
+        simulation runs its whole episode on one thread (`_rollout`), its data hot in that core's caches.
+        num_ticks: one count for all, or (N,) counts per simulation. Updates state; the simulations end where
+        their robots fell or their episodes ended. start_time: the simulations' time at first_tick (a finite
+        robot's time matches it to half a physics step). record: rows are written into it per tick, up to its
+        capacity (None: nothing recorded)."""
         spec = self.spec
+        limits = np.ascontiguousarray(np.broadcast_to(np.asarray(num_ticks, np.int64), (self.num_envs,)))
+        if record is None:
+            key = (self.num_envs, int(sims.sizes[0] + sims.sizes[1]))
+            record = _NO_RECORDING.setdefault(key, Recording.empty(self.num_envs, 0, key[1]))
         with _episode_threads(num_threads) as threads:
-            _rollout(threads, first_tick, num_ticks, substeps, physics_dt, start_time, sims.functions,
+            _rollout(threads, first_tick, limits, substeps, physics_dt, start_time, sims.functions,
                      sims.model_address, sims.pointers, sims.sizes, state.thetas, state.fs, state.ist, *state.episode,
-                     self.scratch, spec.fconst, spec.iconst, spec.joint_qpos, spec.joint_qvel, spec.foot_sites,
-                     spec.servo_ids, spec.torque_limit, spec.kp, spec.input_low, spec.input_range, spec.output_low,
-                     spec.output_range, spec.weights, spec.layer_sizes, spec.bias_offset, spec.kernel_offset)
+                     record.state, record.ticks, record.length, self.scratch, spec.fconst, spec.iconst,
+                     spec.joint_qpos, spec.joint_qvel, spec.foot_sites, spec.servo_ids, spec.torque_limit, spec.kp,
+                     spec.input_low, spec.input_range, spec.output_low, spec.output_range, spec.weights,
+                     spec.layer_sizes, spec.bias_offset, spec.kernel_offset)
 
     def result(self, state: RolloutState, substeps: int) -> core.RolloutResult:
         return unpack_result(state.fs, state.ist, substeps)
@@ -476,7 +508,7 @@ def _tick_one(tick, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur
         for j in range(3):
             xfrc[pelvis, j] = 0.0
         return False
-    t = np.float64(np.float32(tick) * np.float32(dt))  # the JAX tick's float32 clock
+    t = _tick_time(tick, dt)
     pz = qpos[2]
     qw, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
     lvx, lvy = qvel[0], qvel[1]
@@ -503,12 +535,7 @@ def _tick_one(tick, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur
     yaw_rate = s / cos_pitch
     cy_, sy_ = math.cos(yaw), math.sin(yaw)
     vx, vy = cy_ * lvx + sy_ * lvy, -sy_ * lvx + cy_ * lvy
-    segment = -1
-    for k in range(cmd_t.shape[0]):
-        if cmd_t[k] <= t:
-            segment += 1
-    segment = min(max(segment, 0), cmd_t.shape[0] - 1)
-    cx, cy = cmd[segment, 0], cmd[segment, 1]
+    cx, cy = _command(cmd_t, cmd, t)
     max_angle = fc[C_MAX_ANGLE]
     fdx, fdy, fdz = f0x - f1x, f0y - f1y, f0z - f1z
     terminated = (abs(roll) >= max_angle or abs(pitch) >= max_angle or abs(yaw) >= max_angle
@@ -699,6 +726,40 @@ def _tick_one(tick, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur
     return alive
 
 
+@numba.njit(cache=True, inline="always")
+def _tick_time(tick, dt):
+    """The JAX tick's float32 clock at a tick, s."""
+    return np.float64(np.float32(tick) * np.float32(dt))
+
+
+@numba.njit(cache=True, inline="always")
+def _command(cmd_t, cmd, t):
+    """`episode.command_at`: the command segment in force at t -> (vx, vy)."""
+    segment = -1
+    for k in range(cmd_t.shape[0]):
+        if cmd_t[k] <= t:
+            segment += 1
+    segment = min(max(segment, 0), cmd_t.shape[0] - 1)
+    return cmd[segment, 0], cmd[segment, 1]
+
+
+@numba.njit(cache=True)
+def _record(k, tick, qpos, qvel, row, ist, cmd_t, cmd, pelvis_force, dt, state_out, ticks_out):
+    """One `Recording` row: the state the tick read, and its outcome (alive, stance, step start, force, command)."""
+    nq = qpos.shape[0]
+    for i in range(nq):
+        state_out[i] = qpos[i]
+    for i in range(qvel.shape[0]):
+        state_out[nq + i] = qvel[i]
+    ticks_out[R_ALIVE] = ist[I_ALIVE]
+    ticks_out[R_STANCE] = ist[I_STANCE]
+    ticks_out[R_STEP_START_T] = row[F_STEP_START_T]
+    for j in range(3):
+        ticks_out[R_FORCE + j] = pelvis_force[j]
+    cx, cy = _command(cmd_t, cmd, _tick_time(tick, dt))
+    ticks_out[R_COMMAND], ticks_out[R_COMMAND + 1] = cx, cy
+
+
 @numba.njit(cache=True, parallel=True)
 def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, qpos, qvel, sim_time,
           site_xpos, subtree_com, ctrl, xfrc, alive_out, scratch, fc, ic, joint_qpos, joint_qvel, foot_sites,
@@ -724,29 +785,30 @@ def _tick(tick, expected_time, thetas, fs, ist, cmd_t, cmd, push_t, push_dur, pu
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _rollout(num_workers, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
-             thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
-             foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights,
-             layer_sizes, bias_offset, kernel_offset):
+             thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, rec_state, rec_ticks, rec_length, scratch, fc, ic,
+             joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
+             output_range, weights, layer_sizes, bias_offset, kernel_offset):
     """Whole episodes (`_episode`) on num_workers threads, one loop iteration each, that take the simulations
     one at a time (`_worker`), so that a thread whose robots fell early runs more of the others."""
     counter = np.zeros(1, np.int64)
     for _ in numba.prange(num_workers):
         _worker(counter, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
-                thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
-                foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range,
-                weights, layer_sizes, bias_offset, kernel_offset)
+                thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, rec_state, rec_ticks, rec_length, scratch, fc,
+                ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range,
+                output_low, output_range, weights, layer_sizes, bias_offset, kernel_offset)
 
 
 @numba.njit(cache=True)
 def _worker(counter, first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers, sizes,
-            thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, scratch, fc, ic, joint_qpos, joint_qvel,
-            foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low, output_range, weights,
-            layer_sizes, bias_offset, kernel_offset):
+            thetas, fs, ist, cmd_t, cmd, push_t, push_dur, push_f, rec_state, rec_ticks, rec_length, scratch, fc, ic,
+            joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
+            output_range, weights, layer_sizes, bias_offset, kernel_offset):
     """One thread of `_rollout`: the episode of the next simulation nobody has taken, until none is left."""
     b = _take(counter)
     while b < thetas.shape[0]:
-        _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, pointers[b], sizes,
-                 thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b], push_dur[b], push_f[b], scratch[b],
+        _episode(first_tick, num_ticks[b], substeps, physics_dt, start_time, functions, model, pointers[b], sizes,
+                 thetas[b], fs[b], ist[b], cmd_t[b], cmd[b], push_t[b], push_dur[b], push_f[b], rec_state[b],
+                 rec_ticks[b], rec_length[b:b + 1], scratch[b],
                  fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids, torque_limit, kp_base,
                  input_low, input_range, output_low, output_range, weights, layer_sizes, bias_offset, kernel_offset)
         b = _take(counter)
@@ -754,12 +816,12 @@ def _worker(counter, first_tick, num_ticks, substeps, physics_dt, start_time, fu
 
 @numba.njit(cache=True)
 def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions, model, p, sizes, theta, row, ist,
-             cmd_t, cmd, push_t, push_dur, push_f, w, fc, ic, joint_qpos, joint_qvel, foot_sites, servo_ids,
-             torque_limit, kp_base, input_low, input_range, output_low, output_range, weights, layer_sizes,
-             bias_offset, kernel_offset):
-    """One simulation, tick after tick: `_tick_one` on its MjData's arrays (addresses p), then `substeps`
-    physics steps (mj_step2, mj_step1), until its robot is no longer alive or num_ticks have run. The clock the
-    finite check compares with accumulates as `NativeBackend`'s."""
+             cmd_t, cmd, push_t, push_dur, push_f, rec_state, rec_ticks, rec_length, w, fc, ic, joint_qpos,
+             joint_qvel, foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
+             output_range, weights, layer_sizes, bias_offset, kernel_offset):
+    """One simulation, tick after tick: `_tick_one` on its MjData's arrays (addresses p), a recorded row while
+    the recording has room, then `substeps` physics steps (mj_step2, mj_step1), until its robot is no longer
+    alive or num_ticks have run. The clock the finite check compares with accumulates as `NativeBackend`'s."""
     nq, nv, nu, nsite, nbody = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
     step1, step2, get_state = functions[_MJ_STEP1], functions[_MJ_STEP2], functions[_MJ_GET_STATE]
     data = p[P_DATA]
@@ -773,10 +835,15 @@ def _episode(first_tick, num_ticks, substeps, physics_dt, start_time, functions,
     expected_time = start_time
     for k in range(num_ticks):
         _call_get_time(get_state, model, data, clock.ctypes.data)
-        if not _tick_one(first_tick + k, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur, push_f, qpos,
-                         qvel, clock[0], site_xpos, subtree_com, ctrl, xfrc, w, fc, ic, joint_qpos, joint_qvel,
-                         foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
-                         output_range, weights, layer_sizes, bias_offset, kernel_offset):
+        alive = _tick_one(first_tick + k, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur, push_f, qpos,
+                          qvel, clock[0], site_xpos, subtree_com, ctrl, xfrc, w, fc, ic, joint_qpos, joint_qvel,
+                          foot_sites, servo_ids, torque_limit, kp_base, input_low, input_range, output_low,
+                          output_range, weights, layer_sizes, bias_offset, kernel_offset)
+        if k < rec_state.shape[0]:
+            _record(k, first_tick + k, qpos, qvel, row, ist, cmd_t, cmd, xfrc[ic[K_PELVIS_BODY]], fc[C_DT],
+                    rec_state[k], rec_ticks[k])
+            rec_length[0] = k + 1
+        if not alive:
             break
         _steps(substeps, step1, step2, model, data)
         expected_time += substeps * physics_dt

@@ -1,7 +1,7 @@
 """`python -m hzd_mjx.evaluate`: the paper's Section IV as one command.
 
     python -m hzd_mjx.evaluate --checkpoint PATH --out DIR [--scenario FILE_OR_NAME ...]
-        [--skip NAME ...] [--quick] [--model-xml FILE] [--video] [--jobs N]
+        [--skip NAME ...] [--quick] [--model-xml FILE] [--video] [--jobs N] [--tick numba|jax]
 
 With no --scenario, runs every built-in scenario (`--list` shows them) and the analyses
 push_search (largest survivable push, 4 directions), limit_cycle (Fig. 10 and the symmetry measure,
@@ -9,7 +9,9 @@ from the fixed_speed run) and floquet (multipliers of the step-to-step return ma
 takes built-in names, scenario JSON files (format: `hzd_mjx.evaluate.scenarios`) and analysis
 names; --skip leaves names out; --quick skips push_search and floquet, the slow parts.
 Evaluation always runs at the paper's rates (physics 0.0005 s, control 0.001 s) on the full
-collision model. Exit status: 0 done, 1 some task failed (see report.json "errors"), 2 bad input.
+collision model, by default on the numba kernel that trains, in batches (--tick jax: the JAX
+reference tick, task by task). Exit status: 0 done, 1 some task failed (see report.json "errors"),
+2 bad input.
 
 This module imports neither MuJoCo nor JAX at import time: the OpenGL backend (MUJOCO_GL) must be
 settled before mujoco is first imported.
@@ -49,7 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true", help="skip the slow analyses: push_search and floquet")
     parser.add_argument("--model-xml", metavar="FILE", help="evaluate on this Cassie MJCF (Agility's names) instead of the project's full model")
     parser.add_argument("--video", action="store_true", help="also render one MP4 per scenario (MUJOCO_GL=egl)")
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="numba tick: threads of the batches (default: all cores); jax tick: worker processes (default 1)")
+    parser.add_argument("--tick", choices=("numba", "jax"), default="numba",
+                        help="the controller's implementation: numba, the kernel that trains, batched (default), "
+                             "or jax, the reference, one scenario at a time")
+    parser.add_argument("--push-probes", type=int, default=4,
+                        help="numba tick: forces probed per direction and round of the push search (default 4)")
     parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
     parser.add_argument("--push-max-N", type=float, default=300.0, help="upper end of the push search (default 300)")
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
@@ -62,8 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def check_args(args: argparse.Namespace) -> None:
     """Value checks that need no files."""
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.push_probes < 1:
+        raise UsageError(f"--push-probes: must be >= 1, got {args.push_probes}")
     if args.csv_hz < 100:
         raise UsageError(f"--csv-hz: must be >= 100, got {args.csv_hz:g}")
     if args.push_max_N <= 0:
@@ -205,17 +215,20 @@ def main(argv: list[str] | None = None) -> int:
     config_lib.save_config(config, out / "eval_config.yaml")
     context = suite.EvalContext(theta=np.asarray(theta), config=config, out_dir=str(out),
                                 model_xml=str(pathlib.Path(args.model_xml).resolve()) if args.model_xml else None,
-                                csv_hz=args.csv_hz, video=video)
+                                csv_hz=args.csv_hz, video=video, tick=args.tick,
+                                num_threads=(args.jobs or 0) if args.tick == "numba" else 0, push_probes=args.push_probes)
     tasks = suite.plan_tasks(selected, analyses, args.push_max_N, args.push_tol_N, args.floquet_eps, args.floquet_refine)
     header = {
         "checkpoint": str(args.checkpoint),
         "metadata": metadata,
         "eval": {"physics_dt_s": config.env.physics_dt_s, "control_dt_s": config.env.control_dt_s,
-                 "model": args.model_xml or "hzd_mjx.robot.cassie.make_model('full')", "csv_hz": args.csv_hz},
+                 "model": args.model_xml or "hzd_mjx.robot.cassie.make_model('full')", "csv_hz": args.csv_hz,
+                 "tick": args.tick},
         "analyses": sorted(analyses),
         "skipped": sorted((set(args.skip) | (set(SLOW_ANALYSES) if args.quick else set())) & set(ANALYSES)),
         "video_problem": video_problem,
     }
-    report = suite.run_suite(context, tasks, args.jobs, header, progress=not args.no_progress)
+    jobs = 1 if args.tick == "numba" else (args.jobs or 1)  # numba: --jobs are the batches' threads
+    report = suite.run_suite(context, tasks, jobs, header, progress=not args.no_progress)
     print(f"evaluate: wrote {out / 'report.json'}", file=sys.stderr)
     return 1 if report["errors"] else 0

@@ -52,21 +52,24 @@ def _apply(return_map_fn: ReturnMap, x: np.ndarray) -> np.ndarray:
     return y
 
 
-def jacobian(return_map_fn: ReturnMap, x: np.ndarray, eps: float | np.ndarray = 1e-4) -> np.ndarray:
+def jacobian(return_map_fn: ReturnMap, x: np.ndarray, eps: float | np.ndarray = 1e-4, batched: bool = False) -> np.ndarray:
     """(n, n) central-difference Jacobian: column i = (P(x + eps_i e_i) - P(x - eps_i e_i)) / (2 eps_i).
 
     `eps` is one step for every coordinate or an (n,) array (coordinates of different scales).
+    batched: return_map_fn maps a batch (m, n) -> (m, n), and all 2 n points go in one call.
     """
     x = np.asarray(x, dtype=float)
     steps = np.broadcast_to(np.asarray(eps, dtype=float), x.shape)
     if np.any(steps <= 0):
         raise ValueError(f"floquet: eps must be > 0, got {eps}")
-    columns = []
-    for i in range(x.size):
-        offset = np.zeros_like(x)
-        offset[i] = steps[i]
-        columns.append((_apply(return_map_fn, x + offset) - _apply(return_map_fn, x - offset)) / (2.0 * steps[i]))
-    return np.stack(columns, axis=1)
+    offsets = np.diag(steps)
+    if batched:
+        images = _apply(return_map_fn, np.concatenate([x + offsets, x - offsets]))
+        plus, minus = images[:x.size], images[x.size:]
+    else:
+        plus = np.stack([_apply(return_map_fn, x + offset) for offset in offsets])
+        minus = np.stack([_apply(return_map_fn, x - offset) for offset in offsets])
+    return ((plus - minus) / (2.0 * steps[:, None])).T
 
 
 def refine_fixed_point(return_map_fn: ReturnMap, x0: np.ndarray, num_iters: int = 50, tol: float = 1e-10) -> tuple[np.ndarray, float]:
@@ -85,16 +88,17 @@ def refine_fixed_point(return_map_fn: ReturnMap, x0: np.ndarray, num_iters: int 
 
 
 def floquet_multipliers(return_map_fn: ReturnMap, x_star: np.ndarray, eps: float | np.ndarray = 1e-4,
-                        refine_iters: int = 0) -> FloquetResult:
+                        refine_iters: int = 0, batched: bool = False) -> FloquetResult:
     """Eigenvalues of the central-difference Jacobian of `return_map_fn` at `x_star` (n,).
 
-    With refine_iters > 0 the fixed point is first improved by iterating the map.
+    With refine_iters > 0 the fixed point is first improved by iterating the map. batched: the map also
+    takes a batch (m, n) -> (m, n), and the Jacobian's points go in one call (`jacobian`).
     """
     x_star = np.asarray(x_star, dtype=float)
     if x_star.ndim != 1:
         raise ValueError(f"floquet: x_star must be a vector, got shape {x_star.shape}")
     x_star, residual = refine_fixed_point(return_map_fn, x_star, refine_iters)
-    matrix = jacobian(return_map_fn, x_star, eps)
+    matrix = jacobian(return_map_fn, x_star, eps, batched)
     values = np.linalg.eigvals(matrix) if x_star.size else np.zeros(0, complex)
     order = np.argsort(-np.abs(values), kind="stable")
     return FloquetResult(values[order].astype(complex), matrix, x_star, residual)

@@ -15,6 +15,7 @@ from hzd_mjx.evaluate.floquet import FloquetResult
 from hzd_mjx.evaluate.trajectory import Trajectory
 
 _LEFT, _RIGHT = "tab:blue", "tab:red"
+PLOT_RATE_HZ = 200.0  # time series are drawn at this rate or above (1 kHz curves look the same at 880 px)
 
 
 def _figure(rows: int, cols: int, width: float, height: float):
@@ -46,8 +47,9 @@ def plot_tracking(traj: Trajectory, path: str | pathlib.Path, title: str = "") -
     has_push = bool(np.any(traj.force != 0))
     figure, axes = _figure(4 if has_push else 3, 1, 8.0, 9.0 if has_push else 7.0)
     axes = axes[:, 0]
+    steps = metrics.per_step_velocity(traj)  # from every sample; the curves are drawn at about PLOT_RATE_HZ
+    full, traj = traj, traj.every(max(1, int(traj.rate_hz / PLOT_RATE_HZ))) if len(traj) > 1 else traj
     velocity = metrics.heading_velocity(traj)
-    steps = metrics.per_step_velocity(traj)
     for i, label in enumerate(("$v_x$", "$v_y$")):
         ax = axes[i]
         ax.plot(traj.t, velocity[:, i], color="0.7", lw=0.6, label=f"{label} (instantaneous)")
@@ -69,12 +71,12 @@ def plot_tracking(traj: Trajectory, path: str | pathlib.Path, title: str = "") -
                 ax.plot(traj.t, traj.force[:, i], lw=1.2, label=label)
         ax.set_ylabel("push (N)")
         ax.legend(loc="upper right", fontsize=7)
-    fell = np.asarray(traj.fell, bool)
+    fell = np.asarray(full.fell, bool)
     for ax in axes:
         if has_push:
-            _shade_pushes(ax, traj)
+            _shade_pushes(ax, full)
         if fell.any():
-            ax.axvline(traj.t[np.argmax(fell)], color="k", lw=1.0)
+            ax.axvline(full.t[np.argmax(fell)], color="k", lw=1.0)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
     if title:

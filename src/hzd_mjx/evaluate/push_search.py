@@ -1,4 +1,4 @@
-"""The largest survivable push, by bisection on the force magnitude.
+"""The largest survivable push, by bisection on the force magnitude, or by several probes a round.
 
 Assumes survival is monotone in the force (survives(f) implies survives(f') for f' < f). A gait
 need not be exactly monotone; the answer is then one survivable force on the boundary that the
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,3 +58,51 @@ def max_survivable_force(survives_fn: Callable[[float], bool], low: float, high:
         else:
             high = middle
     return PushSearchResult(low, "found", (low, high), len(history), tuple(history))
+
+
+def max_survivable_forces(survives_fn: Callable[[list[tuple[int, float]]], Sequence[bool]],
+                          brackets: Sequence[tuple[float, float, float]], probes_per_round: int = 4) -> list[PushSearchResult]:
+    """Several searches at once, each with `probes_per_round` forces a round, all of a round in one call.
+
+    brackets: (low, high, tol) per search. survives_fn([(search index, force), ...]) -> one bool each.
+    The first round probes low, high and probes_per_round forces evenly inside; each later round probes
+    probes_per_round forces evenly inside the bracket (largest survivable below the smallest fatal force,
+    smallest fatal force), which shrinks it probes_per_round + 1 times, until it is at most tol wide. The
+    statuses are `max_survivable_force`'s; with probes_per_round = 1 the probes are bisection's.
+    """
+    if probes_per_round < 1:
+        raise ValueError(f"push search: probes_per_round must be >= 1, got {probes_per_round}")
+    for low, high, tol in brackets:
+        if not 0 <= low < high:
+            raise ValueError(f"push search: need 0 <= low < high, got low={low}, high={high}")
+        if tol <= 0:
+            raise ValueError(f"push search: tol must be > 0, got {tol}")
+    history: list[list[tuple[float, bool]]] = [[] for _ in brackets]
+    results: list[PushSearchResult | None] = [None] * len(brackets)
+
+    def inside(low: float, high: float) -> list[float]:
+        return [low + (high - low) * (i + 1) / (probes_per_round + 1) for i in range(probes_per_round)]
+
+    probes = [(i, force) for i, (low, high, _) in enumerate(brackets) for force in (low, high, *inside(low, high))]
+    while probes:
+        for (i, force), survived in zip(probes, survives_fn(probes), strict=True):
+            history[i].append((force, bool(survived)))
+        probes = []
+        for i, (low, high, tol) in enumerate(brackets):
+            if results[i] is not None:
+                continue
+            seen = dict(history[i])
+            if not seen[low]:
+                results[i] = PushSearchResult(None, "low_fails", (float("nan"), low), len(history[i]), tuple(history[i]))
+                continue
+            if seen[high]:
+                results[i] = PushSearchResult(high, "high_survives", (high, float("inf")), len(history[i]),
+                                              tuple(history[i]))
+                continue
+            fatal = min(force for force, survived in seen.items() if not survived)
+            safe = max(force for force, survived in seen.items() if survived and force < fatal)
+            if fatal - safe <= tol:
+                results[i] = PushSearchResult(safe, "found", (safe, fatal), len(history[i]), tuple(history[i]))
+            else:
+                probes += [(i, force) for force in inside(safe, fatal)]
+    return results

@@ -1,14 +1,20 @@
-"""Native-MuJoCo simulation of one scenario at the paper's rates, and the step-to-step return map.
+"""Native-MuJoCo simulation of scenarios at the paper's rates, and the step-to-step return map.
 
-`simulate` runs the trained controller in one native simulation (physics and PD at the config's physics
-step, the controller at its control step; `suite.eval_config` sets 0.5 ms / 1 ms and the full collision
-model) and records a `Trajectory` at the control rate. `make_return_map` gives the Poincare map of the
-gait for the Floquet analysis.
+Two ticks run the controller (`TICKS`): "numba", the kernel that trains (`backends.native_kernel`, the
+default), runs a whole batch of scenarios in one compiled call, one simulation per scenario, each with its
+own duration, commands and pushes, and records every control tick into preallocated arrays; "jax", the
+reference (`task.core.Task.tick`), runs one scenario at a time with a Python recorder. Physics and PD run at
+the config's physics step, the controller at its control step (`suite.eval_config` sets 0.5 ms / 1 ms and
+the full collision model). A run is returned as a `Trajectory` sampled at the control rate.
+`make_return_map` gives the Poincare map of the gait for the Floquet analysis.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Sequence
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +23,7 @@ import numpy as np
 import mujoco
 
 from hzd_mjx.backends import common
+from hzd_mjx.backends import native_kernel as kernel
 from hzd_mjx.backends.native import NativeBackend
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate.scenarios import Command, Scenario
@@ -24,11 +31,16 @@ from hzd_mjx.evaluate.trajectory import Trajectory
 from hzd_mjx.hzd import frames, symmetry
 from hzd_mjx.task import core, episode as episode_lib
 
+Tick = Literal["numba", "jax"]
+TICKS: tuple[str, ...] = ("numba", "jax")
+
 
 @functools.lru_cache(maxsize=8)
-def _backend(config: Config, num_envs: int, model: mujoco.MjModel | None) -> NativeBackend:
-    """One backend (and its compiled tick) per config, batch size and model, reused across runs."""
-    return NativeBackend(config, num_envs, 1, model=model if model is not None else common.make_training_model(config))
+def _backend(config: Config, num_envs: int, model: mujoco.MjModel | None, tick: str = "jax",
+             num_threads: int = 0) -> NativeBackend:
+    """One backend (and its compiled tick) per config, batch size, model and tick, reused across runs."""
+    model = model if model is not None else common.make_training_model(config)
+    return NativeBackend(config, num_envs, num_threads, model=model, tick=tick)
 
 
 def scenario_episode(scenario: Scenario) -> episode_lib.Episode:
@@ -37,16 +49,57 @@ def scenario_episode(scenario: Scenario) -> episode_lib.Episode:
     return episode_lib.from_schedules(commands, pushes)
 
 
+def scenario_episodes(scenarios: Sequence[Scenario]) -> episode_lib.Episode:
+    """One batched Episode (N rows) of N scenarios. Shorter schedules are padded with rows that never act:
+    commands that start at +inf, pushes of zero force and duration at +inf."""
+    episodes = [scenario_episode(s) for s in scenarios]
+    num_commands = max(e.command_t_s.shape[0] for e in episodes)
+    num_pushes = max(e.push_t_s.shape[0] for e in episodes)
+
+    def pad(e: episode_lib.Episode) -> episode_lib.Episode:
+        c, k = num_commands - e.command_t_s.shape[0], num_pushes - e.push_t_s.shape[0]
+        return e.replace(command_t_s=jnp.concatenate([e.command_t_s, jnp.full(c, jnp.inf)]),
+                         command=jnp.concatenate([e.command, jnp.repeat(e.command[-1:], c, axis=0)]),
+                         push_t_s=jnp.concatenate([e.push_t_s, jnp.full(k, jnp.inf)]),
+                         push_duration_s=jnp.concatenate([e.push_duration_s, jnp.zeros(k)]),
+                         push_force_N=jnp.concatenate([e.push_force_N, jnp.zeros((k, 3))]))
+
+    return jax.tree.map(lambda *rows: jnp.stack(rows), *[pad(e) for e in episodes])
+
+
 def _batched(episode: episode_lib.Episode, count: int) -> episode_lib.Episode:
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *x.shape)), episode)
 
 
+def _num_ticks(scenario: Scenario, config: Config) -> int:
+    return int(round(scenario.duration_s / config.env.control_dt_s))
+
+
+def make_trajectory(layout, config: Config, t: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, alive: np.ndarray,
+                    stance: np.ndarray, step_start_s: np.ndarray, cmd: np.ndarray, force: np.ndarray,
+                    record_qpos: bool) -> Trajectory:
+    """A `Trajectory` from per-tick records (T rows): t (s), qpos (T, nq), qvel (T, nv), alive, the
+    controller's stance (symmetry.LEFT/RIGHT) and step start time (s), command (T, 2), applied force (T, 3).
+    The force reads 0 from the fall on."""
+    count = len(t)
+    fell = np.maximum.accumulate(np.logical_not(np.asarray(alive, bool))) if count else np.zeros(0, bool)
+    rpy = np.asarray(jax.vmap(frames.quat_to_rpy)(jnp.asarray(qpos[:, 3:7]))) if count else np.zeros((0, 3))
+    phase = np.clip((t - step_start_s) / config.controller.step_time_s, 0.0, 1.0 - 1e-9)
+    return Trajectory(
+        t=t, cmd=np.asarray(cmd, float).reshape(count, 2), pelvis_pos=qpos[:, 0:3], pelvis_vel=qvel[:, 0:3], rpy=rpy,
+        force=np.where(fell[:, None], 0.0, np.asarray(force, float).reshape(count, 3)), fell=fell,
+        joint_q=qpos[:, layout.joint_qpos], joint_dq=qvel[:, layout.joint_qvel],
+        stance=np.where(np.asarray(stance) == symmetry.RIGHT, 0, 1).astype(int), phase=phase,
+        qpos=qpos if record_qpos else None,
+    )
+
+
 class _Recorder:
-    """Collects one simulation's samples at every control tick."""
+    """Collects one simulation's samples at every control tick of the JAX tick's loop."""
 
     def __init__(self, backend: NativeBackend, episode: episode_lib.Episode, sim: int, record_qpos: bool):
         self.backend, self.episode, self.sim, self.record_qpos = backend, episode, sim, record_qpos
-        self.rows: dict[str, list] = {k: [] for k in ("t", "qpos", "qvel", "alive", "stance", "phase")}
+        self.rows: dict[str, list] = {k: [] for k in ("t", "qpos", "qvel", "alive", "stance", "step_start")}
 
     def __call__(self, tick: int, time_s: float, batch, carry: core.Carry) -> None:
         controller = carry.controller
@@ -55,44 +108,83 @@ class _Recorder:
         rows["qpos"].append(batch.bind("qpos")[self.sim].copy())
         rows["qvel"].append(batch.bind("qvel")[self.sim].copy())
         rows["alive"].append(bool(carry.alive[self.sim]))
-        # The controller's stance (symmetry.LEFT/RIGHT) -> the trajectory's (0 right, 1 left).
-        rows["stance"].append(0 if int(controller.stance[self.sim]) == symmetry.RIGHT else 1)
-        step_time = self.backend.config.controller.step_time_s
-        tau = (time_s - float(controller.step_start_time_s[self.sim])) / step_time  # float32 start time
-        rows["phase"].append(min(max(tau, 0.0), 1.0 - 1e-9))
+        rows["stance"].append(int(controller.stance[self.sim]))
+        rows["step_start"].append(float(controller.step_start_time_s[self.sim]))  # float32 start time
 
-    def trajectory(self) -> Trajectory:
-        layout = self.backend.index.layout
-        qpos, qvel = np.array(self.rows["qpos"]), np.array(self.rows["qvel"])
-        t = np.array(self.rows["t"])
-        commands = np.array([np.asarray(episode_lib.command_at(self.episode, s)) for s in t]) if len(t) else np.zeros((0, 2))
-        force = np.array([np.asarray(episode_lib.push_force_at(self.episode, s)) for s in t]) if len(t) else np.zeros((0, 3))
-        rpy = np.array([np.asarray(frames.quat_to_rpy(q)) for q in qpos[:, 3:7]]) if len(t) else np.zeros((0, 3))
-        alive = np.array(self.rows["alive"], bool)
-        fell = np.logical_not(alive)
-        fell = np.maximum.accumulate(fell) if len(fell) else fell
-        force = np.where(fell[:, None], 0.0, force)
-        return Trajectory(
-            t=t, cmd=commands, pelvis_pos=qpos[:, 0:3], pelvis_vel=qvel[:, 0:3], rpy=rpy, force=force, fell=fell,
-            joint_q=qpos[:, layout.joint_qpos], joint_dq=qvel[:, layout.joint_qvel],
-            stance=np.array(self.rows["stance"], int), phase=np.array(self.rows["phase"]),
-            qpos=qpos if self.record_qpos else None,
-        )
+    def trajectory(self, num_ticks: int | None = None) -> Trajectory:
+        """The samples of the first num_ticks ticks (None: all), up to and with the tick of the fall."""
+        alive = np.array(self.rows["alive"], bool)[:num_ticks]
+        count = int(np.argmin(alive)) + 1 if not alive.all() else len(alive)
+        nq, nv = self.backend.model.nq, self.backend.model.nv
+        t = np.array(self.rows["t"][:count], float)
+        qpos = np.array(self.rows["qpos"][:count]).reshape(count, nq)
+        qvel = np.array(self.rows["qvel"][:count]).reshape(count, nv)
+        times = jnp.asarray(t, jnp.float32)
+        commands = np.asarray(jax.vmap(lambda s: episode_lib.command_at(self.episode, s))(times))
+        force = np.asarray(jax.vmap(lambda s: episode_lib.push_force_at(self.episode, s))(times))
+        return make_trajectory(self.backend.index.layout, self.backend.config, t, qpos, qvel, alive[:count],
+                               self.rows["stance"][:count], np.array(self.rows["step_start"][:count]), commands,
+                               force, self.record_qpos)
+
+
+def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Config,
+                   model: mujoco.MjModel | None = None, record_qpos: bool = False, num_threads: int = 0,
+                   tick: Tick = "numba") -> list[Trajectory]:
+    """Runs the scenarios as one batch, one simulation each (its own duration, commands and pushes), every
+    control tick recorded; each trajectory ends at its fall. theta: (P,) for all, or (N, P).
+
+    tick: "numba", the kernel's compiled rollout, recording into preallocated arrays; "jax", the reference
+    tick, vmapped over the batch with a Python recorder (every simulation runs until the longest ends or
+    all have fallen; each trajectory is then cut to its own). model: a Cassie model with the PD servos
+    (`robot.cassie.add_pd_actuators`), e.g. from another MJCF; None builds the project's model from
+    config.env (variant and timestep). num_threads: 0 = all cores.
+    """
+    scenarios = list(scenarios)
+    if tick not in TICKS:
+        raise ValueError(f"simulate: tick must be one of {TICKS}, got {tick!r}")
+    backend = _backend(config, len(scenarios), model, tick, num_threads)
+    ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
+    thetas, episodes = _thetas(theta, len(scenarios)), scenario_episodes(scenarios)
+    if tick == "jax":
+        recorders = [_Recorder(backend, jax.tree.map(lambda x: x[b], episodes), b, record_qpos)
+                     for b in range(len(scenarios))]
+        backend.rollout(thetas, episodes, int(ticks.max()), recorder=lambda *args: [r(*args) for r in recorders])
+        return [r.trajectory(int(n)) for r, n in zip(recorders, ticks)]
+    run = backend.run_recorded(thetas, episodes, ticks, capacity=int(ticks.max()))
+    record, nq = run.recording, backend.model.nq
+    trajectories = []
+    for b in range(len(scenarios)):
+        rows = slice(0, int(record.length[b]))
+        state, ticks_b = record.state[b, rows], record.ticks[b, rows]
+        t = np.arange(len(state)) * config.env.control_dt_s
+        trajectories.append(make_trajectory(
+            backend.index.layout, config, t, state[:, :nq].copy(), state[:, nq:].copy(), ticks_b[:, kernel.R_ALIVE],
+            ticks_b[:, kernel.R_STANCE], ticks_b[:, kernel.R_STEP_START_T],
+            ticks_b[:, kernel.R_COMMAND:kernel.R_COMMAND + 2], ticks_b[:, kernel.R_FORCE:kernel.R_FORCE + 3],
+            record_qpos))
+    return trajectories
+
+
+def survives_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Config,
+                   model: mujoco.MjModel | None = None, num_threads: int = 0) -> np.ndarray:
+    """(N,) bool: which of the scenarios the robot walks to the end without a fall (numba kernel, one
+    batch, nothing recorded)."""
+    scenarios = list(scenarios)
+    backend = _backend(config, len(scenarios), model, "numba", num_threads)
+    ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
+    run = backend.run_recorded(_thetas(theta, len(scenarios)), scenario_episodes(scenarios), ticks)
+    return (run.end.ist[:, kernel.I_ALIVE] != 0) & ~np.asarray(run.result.diverged, bool)
+
+
+def _thetas(theta: np.ndarray, count: int) -> np.ndarray:
+    theta = np.asarray(theta, np.float32)
+    return np.ascontiguousarray(np.broadcast_to(theta, (count, theta.shape[-1])))
 
 
 def simulate(scenario: Scenario, theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None,
-             record_qpos: bool = False) -> Trajectory:
-    """Runs one scenario with the policy theta (P,); stops at a fall.
-
-    model: a Cassie model with the PD servos (`robot.cassie.add_pd_actuators`), e.g. from another MJCF;
-    None builds the project's model from config.env (variant and timestep).
-    """
-    backend = _backend(config, 1, model)
-    episode = scenario_episode(scenario)
-    recorder = _Recorder(backend, episode, 0, record_qpos)
-    num_ticks = int(round(scenario.duration_s / config.env.control_dt_s))
-    backend.rollout(np.asarray(theta, np.float32)[None], _batched(episode, 1), num_ticks, recorder=recorder)
-    return recorder.trajectory()
+             record_qpos: bool = False, tick: Tick = "numba") -> Trajectory:
+    """Runs one scenario with the policy theta (P,); stops at a fall. `simulate_batch` of one."""
+    return simulate_batch([scenario], theta, config, model, record_qpos, tick=tick)[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -138,7 +230,7 @@ def _apply_reduced(qpos: np.ndarray, qvel: np.ndarray, x: np.ndarray) -> tuple[n
 
 
 def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
-                    settle_s: float = 10.0):
+                    settle_s: float = 10.0, tick: Tick = "numba"):
     """The gait's stride-to-stride Poincare map on the reduced pelvis state.
 
     Walks at `speed` m/s for settle_s, then takes the section at the start of a right-stance step
@@ -147,9 +239,50 @@ def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
     legs' joints and the controller's memory start from their values on the cycle, so the Jacobian is
     that of the map restricted to the pelvis coordinates.
 
-    Returns (x_star (9,), return_map_fn): x (9,) -> x' (9,) numpy, on one native simulation each call.
-    Raises RuntimeError if the robot falls before the section.
+    Returns (x_star (9,), return_map_fn). With tick "numba", return_map_fn takes x (9,) -> x' (9,) or a
+    batch X (m, 9) -> X' (m, 9), simulated as one batch; with "jax", x (9,) -> x' (9,), one simulation
+    each call. Raises RuntimeError if the robot falls before the section or within a perturbed stride.
     """
+    if tick == "jax":
+        return _make_return_map_jax(theta, config, model, speed, settle_s)
+    if tick != "numba":
+        raise ValueError(f"make_return_map: tick must be one of {TICKS}, got {tick!r}")
+    dt = config.env.control_dt_s
+    scenario = Scenario(name="return_map", duration_s=settle_s + 2.0, commands=(Command(0.0, speed, 0.0),))
+    episode = scenario_episode(scenario)
+    backend = _backend(config, 1, model, "numba")
+    total = _num_ticks(scenario, config)
+    run = backend.run_recorded(_thetas(theta, 1), _batched(episode, 1), total, capacity=total)
+    ticks = run.recording.ticks[0, :int(run.recording.length[0])]
+    t = np.arange(len(ticks)) * dt
+    sections = np.flatnonzero((t >= settle_s) & (ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
+                              & (np.abs(t - ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt) & (ticks[:, kernel.R_ALIVE] != 0))
+    if not sections.size:
+        raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
+    # The state entering the section tick, with the controller's memory after the tick before it.
+    base = backend.run_recorded(_thetas(theta, 1), _batched(episode, 1), int(sections[0])).end
+    period_ticks = int(round(2 * config.controller.step_time_s / dt))
+
+    def return_map(x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, float)
+        points = np.atleast_2d(x)
+        starts = [_apply_reduced(base.qpos[0], base.qvel[0], point) for point in points]
+        count = len(points)
+        start = base.rows(np.zeros(count, int))
+        start = dataclasses.replace(start, qpos=np.stack([q for q, _ in starts]), qvel=np.stack([v for _, v in starts]))
+        end = _backend(config, count, model, "numba").run_recorded(
+            _thetas(theta, count), _batched(episode, count), period_ticks, start=start)
+        if not np.all(end.end.ist[:, kernel.I_ALIVE] != 0) or np.any(end.result.diverged):
+            raise RuntimeError("return map: the perturbed gait fell within one stride")
+        images = np.stack([reduced_state(q, v) for q, v in zip(end.end.qpos, end.end.qvel)])
+        return images if x.ndim == 2 else images[0]
+
+    return reduced_state(base.qpos[0], base.qvel[0]), return_map
+
+
+def _make_return_map_jax(theta: np.ndarray, config: Config, model: mujoco.MjModel | None, speed: float,
+                         settle_s: float):
+    """`make_return_map` on the JAX tick, one simulation a call."""
     theta = np.asarray(theta, np.float32)[None]
     backend = _backend(config, 1, model)
     scenario = Scenario(name="return_map", duration_s=settle_s + 2.0, commands=(Command(0.0, speed, 0.0),))
@@ -163,7 +296,7 @@ def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
             snapshot.update(qpos=batch.bind("qpos")[0].copy(), qvel=batch.bind("qvel")[0].copy(), tick=tick)
 
     # Record the state of the tick at which a right-stance step begins, then restart from it.
-    backend.rollout(theta, episode, int(round(scenario.duration_s / config.env.control_dt_s)), recorder=catch_section)
+    backend.rollout(theta, episode, _num_ticks(scenario, config), recorder=catch_section)
     if "qpos" not in snapshot:
         raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
 

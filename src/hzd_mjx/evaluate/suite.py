@@ -1,19 +1,24 @@
 """Runs an evaluation plan (scenarios, push search, limit cycles, Floquet analysis) and writes
 report.json, one CSV and one figure per scenario, analysis figures and, optionally, videos.
 
-Every task is a pure function of an `EvalContext` and the task, so tasks run in this process or in
-spawned worker processes alike. The simulation comes from `hzd_mjx.evaluate.runner` unless the
-context names other functions (tests pass synthetic ones).
+With the numba tick (`EvalContext.tick`, the default) the plan runs in batches on the kernel that trains:
+every scenario of one physics step in one batch, the push searches of all directions together with
+several probes a round, the Floquet map's perturbed strides in one batch. With the JAX tick every task is
+a pure function of an `EvalContext` and the task, run in this process or in spawned worker processes alike.
+The simulation comes from `hzd_mjx.evaluate.runner` unless the context names other functions (tests pass
+synthetic ones; those run task by task). `out_dir` None writes no files: `evaluate` returns the report.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import multiprocessing
 import pathlib
 import sys
+import time
 import traceback
 from collections.abc import Callable
 from concurrent import futures
@@ -23,7 +28,7 @@ import numpy as np
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import metrics, plots, scenarios
 from hzd_mjx.evaluate.floquet import floquet_multipliers
-from hzd_mjx.evaluate.push_search import max_survivable_force
+from hzd_mjx.evaluate.push_search import max_survivable_forces
 from hzd_mjx.evaluate.scenarios import PAPER_CONTROL_DT_S, PAPER_PHYSICS_DT_S, Scenario
 from hzd_mjx.evaluate.trajectory import Trajectory, write_csv
 
@@ -39,10 +44,13 @@ class EvalContext:
 
     theta: np.ndarray  # (P,) policy parameters
     config: config_lib.Config  # the evaluation config (see `eval_config`)
-    out_dir: str
+    out_dir: str | None  # None: no files (no CSV, figures or videos), only the report's entries
     model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
     csv_hz: float = 200.0
     video: bool = False
+    tick: str = "numba"  # runner.TICKS: the kernel that trains, batched, or the JAX reference, task by task
+    num_threads: int = 0  # numba tick: threads of the batches (0: all cores)
+    push_probes: int = 4  # forces probed per direction and round of the push search (`max_survivable_forces`)
     # simulate_fn(scenario, theta, config, model=None, record_qpos=False) -> Trajectory
     simulate_fn: Callable | None = None
     # make_return_map_fn(theta, config, model=None, speed=0.5) -> (x_star (n,), return_map_fn)
@@ -96,15 +104,7 @@ def _simulate_fn(context: EvalContext) -> Callable:
         return context.simulate_fn
     from hzd_mjx.evaluate.runner import simulate
 
-    return simulate
-
-
-def _make_return_map_fn(context: EvalContext) -> Callable:
-    if context.make_return_map_fn is not None:
-        return context.make_return_map_fn
-    from hzd_mjx.evaluate.runner import make_return_map
-
-    return make_return_map
+    return functools.partial(simulate, tick=context.tick)
 
 
 def load_model(model_xml: str | None, physics_dt_s: float):
@@ -158,46 +158,65 @@ def _render(scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, ou
 
 def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
     """Simulates one scenario and writes <name>.csv, <name>.png (and <name>.mp4, limit_cycles.png)."""
-    scenario = task.scenario
-    config = _config_for(context, scenario)
+    config = _config_for(context, task.scenario)
     model = load_model(context.model_xml, config.env.physics_dt_s)
-    traj = _simulate_fn(context)(scenario, context.theta, config, model=model, record_qpos=context.video)
-    out = pathlib.Path(context.out_dir)
+    simulate = _simulate_fn(context)
+    traj = simulate(task.scenario, context.theta, config, model=model, record_qpos=context.video)
+    return score_scenario(context, task, traj, model)
+
+
+def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, model=None) -> dict:
+    """The report entry of one simulated scenario, and its files when context.out_dir is set: <name>.csv,
+    <name>.png (and <name>.mp4, limit_cycles.png)."""
+    scenario = task.scenario
     result = summarize(scenario, traj)
-    result["csv"] = write_csv(traj, out / f"{scenario.name}.csv", context.csv_hz).name
-    result["figure"] = plots.plot_tracking(traj, out / f"{scenario.name}.png", scenario.name).name
-    if context.video:
-        result.update(_render(scenario, traj, model, config.env.physics_dt_s, out))
+    out = pathlib.Path(context.out_dir) if context.out_dir is not None else None
+    if out is not None:
+        result["csv"] = write_csv(traj, out / f"{scenario.name}.csv", context.csv_hz).name
+        result["figure"] = plots.plot_tracking(traj, out / f"{scenario.name}.png", scenario.name).name
+        if context.video:
+            result.update(_render(scenario, traj, model, _config_for(context, scenario).env.physics_dt_s, out))
     if task.limit_cycle:
         cycles = metrics.limit_cycle(traj, LIMIT_CYCLE_SETTLE_S)
-        figure = plots.plot_limit_cycles(cycles, out / "limit_cycles.png", f"limit cycles, {scenario.name}, t >= {LIMIT_CYCLE_SETTLE_S:g} s")
-        result["limit_cycle"] = {"scenario": scenario.name, "settle_s": LIMIT_CYCLE_SETTLE_S, "figure": figure.name,
+        result["limit_cycle"] = {"scenario": scenario.name, "settle_s": LIMIT_CYCLE_SETTLE_S,
                                  "num_samples": int(len(next(iter(cycles.values()))["left"][0]))}
+        if out is not None:
+            title = f"limit cycles, {scenario.name}, t >= {LIMIT_CYCLE_SETTLE_S:g} s"
+            result["limit_cycle"]["figure"] = plots.plot_limit_cycles(cycles, out / "limit_cycles.png", title).name
         result["symmetry"] = metrics.symmetry(traj, LIMIT_CYCLE_SETTLE_S)
     return result
 
 
 def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
-    """Bisects the push force in one direction at 0.5 m/s; survive = no fall within 10 s."""
+    """The push search in one direction at 0.5 m/s, one probe at a time (survive = no fall within 10 s), with
+    the batched search's schedule (`max_survivable_forces`, context.push_probes a round)."""
     simulate = _simulate_fn(context)
     config = context.config
     model = load_model(context.model_xml, config.env.physics_dt_s)
 
-    def survives(force_N: float) -> bool:
-        scenario = scenarios.push_search_scenario(task.direction, force_N, PUSH_SEARCH_SPEED)
-        return not bool(np.any(simulate(scenario, context.theta, config, model=model).fell))
+    def survives(probes: list[tuple[int, float]]) -> list[bool]:
+        return [not bool(np.any(simulate(scenarios.push_search_scenario(task.direction, force, PUSH_SEARCH_SPEED),
+                                         context.theta, config, model=model).fell)) for _, force in probes]
 
-    return max_survivable_force(survives, task.low_N, task.high_N, task.tol_N).to_json()
+    return max_survivable_forces(survives, [(task.low_N, task.high_N, task.tol_N)], context.push_probes)[0].to_json()
 
 
 def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
     """Floquet multipliers of the runner's step-to-step return map; writes floquet.png."""
     config = context.config
     model = load_model(context.model_xml, config.env.physics_dt_s)
-    x_star, return_map_fn = _make_return_map_fn(context)(context.theta, config, model=model, speed=task.speed)
-    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters)
+    if context.make_return_map_fn is not None:
+        x_star, return_map_fn = context.make_return_map_fn(context.theta, config, model=model, speed=task.speed)
+        batched = False
+    else:
+        from hzd_mjx.evaluate.runner import make_return_map
+
+        x_star, return_map_fn = make_return_map(context.theta, config, model=model, speed=task.speed, tick=context.tick)
+        batched = context.tick == "numba"  # its map takes the Jacobian's points as one batch
+    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters, batched)
     summary = result.to_json()
-    summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
+    if context.out_dir is not None:
+        summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
     summary.update(speed=task.speed, eps=task.eps)
     return summary
 
@@ -233,9 +252,65 @@ def _describe(key: str, result: dict) -> str:
     return f"{key}: max |multiplier| {result['floquet_max_abs']:.3f}"
 
 
+def batched(context: EvalContext) -> bool:
+    """Whether the plan runs in batches on the numba kernel (the default), not task by task."""
+    return context.tick == "numba" and context.simulate_fn is None
+
+
+def _batches(tasks: list) -> list[list]:
+    """The tasks in the groups that run as one batch: the push searches, the Floquet analysis, and the
+    scenarios of each physics step (a scenario's `dt` is its model's timestep)."""
+    searches = [t for t in tasks if isinstance(t, PushSearchTask)]
+    groups = [searches] if searches else []
+    groups += [[t] for t in tasks if isinstance(t, FloquetTask)]
+    by_dt: dict = {}
+    for task in tasks:
+        if isinstance(task, ScenarioTask):
+            by_dt.setdefault(task.scenario.dt, []).append(task)
+    return groups + list(by_dt.values())
+
+
+def _run_batch(context: EvalContext, group: list) -> dict[str, dict]:
+    """One group of `_batches` on the numba kernel -> {task key: result}; an exception becomes an error entry
+    of every task of the group (as `run_task`'s)."""
+    try:
+        if isinstance(group[0], FloquetTask):
+            return {task_key(group[0]): run_floquet(context, group[0])}
+        if isinstance(group[0], PushSearchTask):
+            return run_push_searches(context, group)
+        from hzd_mjx.evaluate.runner import simulate_batch
+
+        config = _config_for(context, group[0].scenario)
+        model = load_model(context.model_xml, config.env.physics_dt_s)
+        trajectories = simulate_batch([t.scenario for t in group], context.theta, config, model,
+                                      record_qpos=context.video, num_threads=context.num_threads)
+        return {task_key(t): score_scenario(context, t, traj, model) for t, traj in zip(group, trajectories)}
+    except Exception as error:  # noqa: BLE001 -- one broken batch must not lose the others' results
+        entry = {"error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
+        keys = [task_key(t) for t in group]
+        return {key: dict(entry, traceback=traceback.format_exc()) if i == 0 else dict(entry)
+                for i, key in enumerate(keys)}
+
+
+def run_push_searches(context: EvalContext, tasks: list[PushSearchTask]) -> dict[str, dict]:
+    """The push searches of `tasks` together (`max_survivable_forces`): each round's probes of every
+    direction are one batch on the numba kernel, `context.push_probes` per direction."""
+    from hzd_mjx.evaluate.runner import survives_batch
+
+    config = context.config
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+
+    def survives(probes: list[tuple[int, float]]) -> np.ndarray:
+        trials = [scenarios.push_search_scenario(tasks[i].direction, force, PUSH_SEARCH_SPEED) for i, force in probes]
+        return survives_batch(trials, context.theta, config, model, context.num_threads)
+
+    found = max_survivable_forces(survives, [(t.low_N, t.high_N, t.tol_N) for t in tasks], context.push_probes)
+    return {task_key(task): result.to_json() for task, result in zip(tasks, found)}
+
+
 def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True) -> dict[str, dict]:
-    """Runs the tasks (in `jobs` spawned processes when jobs > 1) with a progress bar; a line per
-    finished task goes to stderr either way."""
+    """Runs the tasks with a progress bar, in batches (`batched`), or else task by task (in `jobs` spawned
+    processes when jobs > 1); a line per finished task goes to stderr either way."""
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
@@ -247,7 +322,12 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
             bar.update(1)
             bar.write(_describe(key, result), file=sys.stderr)
 
-        if jobs <= 1:
+        if batched(context):
+            for group in _batches(tasks):
+                bar.set_postfix_str(f"{len(group)} x {task_key(group[0]).split('/')[0]}")
+                for key, result in _run_batch(context, group).items():
+                    finished(key, result)
+        elif jobs <= 1:
             for task in tasks:
                 bar.set_postfix_str(task_key(task))
                 finished(task_key(task), run_task(context, task))
@@ -313,13 +393,56 @@ def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
 
 
 def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True) -> dict:
-    """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report."""
-    out = pathlib.Path(context.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
+    out_dir None, only returns it. The report's "run" entry says which tick ran, in which batches, and the
+    wall time."""
+    start = time.perf_counter()
+    out = pathlib.Path(context.out_dir) if context.out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
     results = run_tasks(context, tasks, jobs, progress)
     report = build_report(results, tasks, header or {})
     searches = {d: r for d, r in (report["push_search"] or {}).items() if "error" not in r}
-    if searches:
+    if searches and out is not None:
         report["push_search_figure"] = plots.plot_push_search(searches, out / "push_search.png").name
-    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    if batched(context):
+        batches = {"scenarios": [len(g) for g in _batches(tasks) if isinstance(g[0], ScenarioTask)],
+                   "push_search_per_round": context.push_probes * sum(isinstance(t, PushSearchTask) for t in tasks)}
+        run = {"tick": "numba", "batches": batches, "threads": context.num_threads or "all"}
+    else:
+        run = {"tick": context.tick if context.simulate_fn is None else "custom", "jobs": jobs}
+    report["run"] = dict(run, wall_s=round(time.perf_counter() - start, 2))
+    if out is not None:
+        _write_atomic(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
     return report
+
+
+def _write_atomic(path: pathlib.Path, text: str) -> None:
+    """Writes to a temporary file beside path, then renames it over path: a reader never sees half a file."""
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(text)
+    partial.replace(path)
+
+
+def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[Scenario] | None = None,
+             analyses: set[str] | None = None, model_xml: str | None = None, tick: str = "numba",
+             num_threads: int = 0, push_high_N: float = 300.0, push_tol_N: float = 1.0, push_probes: int = 4,
+             floquet_eps: float = 1e-3, floquet_refine: int = 0, out_dir: str | None = None,
+             progress: bool = False) -> dict:
+    """The evaluation of the policy theta (P,) trained with `config` (any rates: `eval_config` sets the
+    paper's), as a report dict, without files unless out_dir is given.
+
+    scenario_list: None runs every built-in scenario; analyses: a subset of scenarios.ANALYSES (None: all
+    of them with the built-in scenarios, none with a list). Returns what report.json would hold.
+    """
+    if scenario_list is None:
+        scenario_list = list(scenarios.builtin_scenarios().values())
+        analyses = set(ANALYSES) if analyses is None else set(analyses)
+    analyses = set() if analyses is None else set(analyses)
+    unknown = analyses - set(ANALYSES)
+    if unknown:
+        raise ValueError(f"evaluate: unknown analyses {sorted(unknown)}; known: {', '.join(ANALYSES)}")
+    context = EvalContext(theta=np.asarray(theta, np.float32), config=eval_config(config), out_dir=out_dir,
+                          model_xml=model_xml, tick=tick, num_threads=num_threads, push_probes=push_probes)
+    tasks = plan_tasks(scenario_list, analyses, push_high_N, push_tol_N, floquet_eps, floquet_refine)
+    return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=progress)
