@@ -25,9 +25,11 @@ class PushSearchResult:
     history: tuple[tuple[float, bool], ...]  # (force, survived) in call order
 
     def to_json(self) -> dict:
-        bracket = [value if math.isfinite(value) else None for value in self.bracket_N]
-        return {"max_force_N": self.max_force_N, "status": self.status, "bracket_N": bracket, "num_calls": self.num_calls,
-                "history": [[f, s] for f, s in self.history]}
+        """Forces to a micronewton (the probes' binary fractions otherwise print as 184.32000000000002)."""
+        bracket = [round(value, 6) if math.isfinite(value) else None for value in self.bracket_N]
+        force = None if self.max_force_N is None else round(self.max_force_N, 6)
+        return {"max_force_N": force, "status": self.status, "bracket_N": bracket, "num_calls": self.num_calls,
+                "history": [[round(f, 6), s] for f, s in self.history]}
 
 
 def max_survivable_force(survives_fn: Callable[[float], bool], low: float, high: float, tol: float = 1.0) -> PushSearchResult:

@@ -308,19 +308,22 @@ def run_push_searches(context: EvalContext, tasks: list[PushSearchTask]) -> dict
     return {task_key(task): result.to_json() for task, result in zip(tasks, found)}
 
 
-def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True) -> dict[str, dict]:
+def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True,
+              quiet: bool = False) -> dict[str, dict]:
     """Runs the tasks with a progress bar, in batches (`batched`), or else task by task (in `jobs` spawned
-    processes when jobs > 1); a line per finished task goes to stderr either way."""
+    processes when jobs > 1); a line per finished task goes to stderr unless quiet."""
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
     with tqdm(total=len(tasks), desc="evaluate", unit="task", disable=not progress, file=sys.stderr) as bar:
         def finished(key: str, result: dict) -> None:
-            if "traceback" in result:
-                bar.write(result.pop("traceback").rstrip(), file=sys.stderr)
+            trace = result.pop("traceback", None)
+            if trace and not quiet:
+                bar.write(trace.rstrip(), file=sys.stderr)
             results[key] = result
             bar.update(1)
-            bar.write(_describe(key, result), file=sys.stderr)
+            if not quiet:
+                bar.write(_describe(key, result), file=sys.stderr)
 
         if batched(context):
             for group in _batches(tasks):
@@ -392,7 +395,8 @@ def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
     return _json_safe(report)
 
 
-def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True) -> dict:
+def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True,
+              quiet: bool = False) -> dict:
     """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
     out_dir None, only returns it. The report's "run" entry says which tick ran, in which batches, and the
     wall time."""
@@ -400,7 +404,7 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
     out = pathlib.Path(context.out_dir) if context.out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    results = run_tasks(context, tasks, jobs, progress)
+    results = run_tasks(context, tasks, jobs, progress, quiet)
     report = build_report(results, tasks, header or {})
     searches = {d: r for d, r in (report["push_search"] or {}).items() if "error" not in r}
     if searches and out is not None:
@@ -433,7 +437,8 @@ def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[S
     paper's), as a report dict, without files unless out_dir is given.
 
     scenario_list: None runs every built-in scenario; analyses: a subset of scenarios.ANALYSES (None: all
-    of them with the built-in scenarios, none with a list). Returns what report.json would hold.
+    of them with the built-in scenarios, none with a list). progress: a progress bar and a line per task on
+    stderr (default: silent). Returns what report.json would hold.
     """
     if scenario_list is None:
         scenario_list = list(scenarios.builtin_scenarios().values())
@@ -445,4 +450,4 @@ def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[S
     context = EvalContext(theta=np.asarray(theta, np.float32), config=eval_config(config), out_dir=out_dir,
                           model_xml=model_xml, tick=tick, num_threads=num_threads, push_probes=push_probes)
     tasks = plan_tasks(scenario_list, analyses, push_high_N, push_tol_N, floquet_eps, floquet_refine)
-    return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=progress)
+    return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=progress, quiet=not progress)

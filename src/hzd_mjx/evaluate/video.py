@@ -12,6 +12,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 
@@ -100,8 +101,10 @@ def render_video(model, qpos: np.ndarray, rate_hz: float, path: str | pathlib.Pa
     camera = _tracking_camera(model, track_body or names.PELVIS_BODY)
     path = pathlib.Path(path)
     try:
-        with imageio.get_writer(path, fps=rate_hz / stride, codec="libx264", macro_block_size=16,
-                                ffmpeg_log_level="error") as writer:
+        # The writer starts ffmpeg by fork + exec at its first frame; JAX's fork warning does not tell that apart.
+        with warnings.catch_warnings(), imageio.get_writer(path, fps=rate_hz / stride, codec="libx264",
+                                                           macro_block_size=16, ffmpeg_log_level="error") as writer:
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
             for pose in qpos[::stride]:
                 data.qpos[:] = pose
                 mujoco.mj_forward(model, data)
