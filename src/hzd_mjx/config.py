@@ -3,6 +3,10 @@
 A preset (configs/NAME.yaml) only lists what differs from the defaults below. Unknown keys and bad
 values raise `ConfigError` with a one-line message naming the key, before anything is compiled. Float
 fields take every usual notation (5e-4 and 1e3 too, which YAML 1.1 reads as strings) and must be finite.
+
+`train.stages` lists the stages of one run (`StageConfig`): each stage's config is the base config with
+the stage's overrides on top (`stage_config`), and the command line's overrides win over every stage
+(`load_config` writes them into the stages that set the same keys).
 """
 
 from __future__ import annotations
@@ -298,6 +302,51 @@ class ESConfig:
         _check(self.output_bias_sigma_scale > 0, f"{prefix}.output_bias_sigma_scale", "must be > 0")
 
 
+STOP_WHEN = ("never", "paper_suite")
+# Settings a stage may not change: the run's identity (seed, length, stages, warm start, backend) and the
+# parameter vector's shape, which the ES state carried from stage to stage has.
+STAGE_FIXED_KEYS = ("train.stages", "train.seed", "train.num_generations", "train.init_params", "train.backend",
+                    "train.gate_every", "train.stop_when", "policy.hidden_sizes")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageUntil:
+    """When a stage ends: after an absolute generation, or once the population's mean episode length was
+    >= mean_episode_s for for_generations consecutive generations. Exactly one of the two is set."""
+
+    generation: int = 0  # > 0: the stage ends after this generation (counted from the run's start)
+    mean_episode_s: float = 0.0  # > 0: the stage ends once the mean episode length (s) reached this ...
+    for_generations: int = 1  # ... for this many consecutive generations of the stage
+
+    def check(self, where: str) -> None:
+        _check((self.generation > 0) != (self.mean_episode_s > 0), where,
+               "until: expected either {generation: N} or {mean_episode_s: X, for_generations: K}")
+        _check(self.generation >= 0, f"{where}: until.generation", "must be >= 1")
+        _check(self.mean_episode_s >= 0, f"{where}: until.mean_episode_s", "must be > 0")
+        _check(self.for_generations >= 1, f"{where}: until.for_generations", "must be >= 1")
+        _check(self.mean_episode_s > 0 or self.for_generations == 1, f"{where}: until.for_generations",
+               "goes with until.mean_episode_s")
+
+    def to_dict(self) -> dict:
+        if self.generation:
+            return {"generation": self.generation}
+        return {"mean_episode_s": self.mean_episode_s, "for_generations": self.for_generations}
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """One stage of a run: `name`, when it ends (`until`; None = at train.num_generations, last stage only)
+    and its overrides, flat `(dotted key, value)` pairs applied to the base config (lists as tuples)."""
+
+    name: str
+    until: StageUntil | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def override_keys(self) -> frozenset[str]:
+        return frozenset(key for key, _ in self.overrides)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """The host loop: backend, length, checkpoints."""
@@ -313,6 +362,10 @@ class TrainConfig:
     # every batch size; agrees with 'jax' to float32 rounding per tick, not bit for bit).
     native_tick: str = "jax"
     init_params: str = ""  # optional warm start: a checkpoint or run directory of this project
+    # The stages of the run, in order (`StageConfig`); empty: one stage, the config as it is.
+    stages: tuple[StageConfig, ...] = ()
+    gate_every: int = 0  # > 0: every this many generations (at a checkpoint) the paper's gate suite runs (`gates`)
+    stop_when: str = "never"  # 'paper_suite': the run ends at the first gate that passes
 
     def check(self, prefix: str = "train") -> None:
         _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
@@ -322,6 +375,21 @@ class TrainConfig:
         _check(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
         _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
         _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
+        _check(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
+        _check(self.stop_when in STOP_WHEN, f"{prefix}.stop_when", f"expected one of {', '.join(STOP_WHEN)}, got {self.stop_when!r}")
+        _check(self.stop_when == "never" or self.gate_every > 0, f"{prefix}.stop_when",
+               f"{self.stop_when} needs gates: set {prefix}.gate_every > 0")
+        names = [stage.name for stage in self.stages]
+        for i, stage in enumerate(self.stages):
+            where = f"{prefix}.stages[{i}] {stage.name!r}"
+            _check(names.count(stage.name) == 1, where, "name: another stage has the same name")
+            _check(stage.until is not None or i == len(self.stages) - 1, where,
+                   "until: only the last stage may leave it out (it then runs to train.num_generations)")
+            if i > 0 and stage.until is not None and stage.until.generation:
+                previous = [s.until.generation for s in self.stages[:i] if s.until.generation]
+                last = previous[-1] if previous else 0
+                _check(stage.until.generation > last, where,
+                       f"until.generation: {stage.until.generation} must be after the previous stage's {last}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,6 +402,12 @@ class Config:
     train: TrainConfig = TrainConfig()
 
     def check(self) -> None:
+        """Every setting, and every stage's resolved config (`stage_config`); raises ConfigError."""
+        self._check_settings()
+        for index in range(len(self.train.stages)):
+            stage_config(self, index)
+
+    def _check_settings(self) -> None:
         for field in dataclasses.fields(self):
             getattr(self, field.name).check(field.name)
         # The policy clips its inputs to these ranges: a command outside would look like the nearest one in range.
@@ -376,6 +450,8 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     if annotation is str:
         _check(isinstance(value, str), key, f"expected a string, got {value!r}")
         return value
+    if annotation is StageConfig:
+        return _build_stage(value, key)
     if origin is tuple:
         args = typing.get_args(annotation)
         _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
@@ -402,6 +478,90 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         else:
             kwargs[name] = _coerce(value, annotation, key)
     return cls(**kwargs)
+
+
+def _flatten(mapping: dict, prefix: str = "") -> dict[str, Any]:
+    """{'env': {'episode_steps': 1}, 'es.sigma': 2} -> {'env.episode_steps': 1, 'es.sigma': 2}."""
+    flat: dict[str, Any] = {}
+    for name, value in mapping.items():
+        key = f"{prefix}{name}"
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, f"{key}."))
+        else:
+            flat[key] = value
+    return flat
+
+
+def _freeze(value: Any, key: str) -> Any:
+    """A stage override's YAML value, hashable: lists become tuples."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze(v, f"{key}[{i}]") for i, v in enumerate(value))
+    _check(not isinstance(value, dict), key, f"expected a value, got the mapping {value!r}")
+    return value
+
+
+_STAGE_KEYS = ("name", "until", "overrides")
+
+
+def _build_stage(data: Any, key: str) -> StageConfig:
+    """One `train.stages` entry -> StageConfig; errors name the stage: "train.stages[1] 'long': until: ..."."""
+    _check(isinstance(data, dict), key, f"expected a mapping with {', '.join(_STAGE_KEYS)}, got {data!r}")
+    name = data.get("name")
+    _check(isinstance(name, str) and bool(name), f"{key}: name", f"expected a non-empty string, got {name!r}")
+    where = f"{key} {name!r}"
+    unknown = [str(k) for k in data if k not in _STAGE_KEYS]
+    _check(not unknown, f"{where}: {unknown[0] if unknown else ''}", f"unknown key (a stage has {', '.join(_STAGE_KEYS)})")
+    until = None
+    if data.get("until") is not None:
+        until = _build(StageUntil, data["until"], f"{where}: until")
+        until.check(where)
+    raw = data.get("overrides") or {}
+    _check(isinstance(raw, dict), f"{where}: overrides", f"expected a mapping of config keys to values, got {raw!r}")
+    overrides = []
+    for name_, value in _flatten(raw).items():
+        _check(bool(_KEY.fullmatch(name_)), f"{where}: overrides: {name_}", "expected a dotted config key")
+        _check(name_ not in STAGE_FIXED_KEYS, f"{where}: overrides: {name_}", "fixed for the whole run, a stage cannot change it")
+        overrides.append((name_, _freeze(value, f"{where}: overrides: {name_}")))
+    return StageConfig(name=name, until=until, overrides=tuple(overrides))
+
+
+def stage_config(config: Config, index: int) -> Config:
+    """The resolved config of stage `index` of config.train.stages: the base config with the stage's
+    overrides on top (stages do not accumulate). Raises ConfigError naming the stage and the key."""
+    stage = config.train.stages[index]
+    where = f"train.stages[{index}] {stage.name!r}"
+    data = to_dict(config)
+    for key, value in stage.overrides:
+        node, parts = data, key.split(".")
+        for part in parts[:-1]:
+            _check(isinstance(node.get(part), dict), f"{where}: overrides: {key}", "unknown key")
+            node = node[part]
+        node[parts[-1]] = value
+    try:
+        resolved = _build(Config, data, "")
+        resolved._check_settings()
+    except ConfigError as error:
+        raise ConfigError(f"config: {where}: overrides: {str(error).removeprefix('config: ')}") from None
+    if stage.until is not None and stage.until.mean_episode_s:
+        episode_s = resolved.env.episode_steps * resolved.env.physics_dt_s
+        _check(stage.until.mean_episode_s <= episode_s, f"{where}: until.mean_episode_s",
+               f"{stage.until.mean_episode_s:g} s is longer than the stage's episodes ({episode_s:g} s: env.episode_steps * env.physics_dt_s)")
+    return resolved
+
+
+def _pin_command_line(data: dict, command_line: dict[str, Any]) -> dict:
+    """The command line's overrides win over every stage: written into the stages that set the same keys."""
+    stages = data.get("train", {}).get("stages") if isinstance(data.get("train"), dict) else None
+    if not isinstance(stages, list) or not command_line:
+        return data
+    pinned = []
+    for stage in stages:
+        if isinstance(stage, dict) and isinstance(stage.get("overrides"), dict):
+            flat = _flatten(stage["overrides"])
+            flat.update({k: v for k, v in command_line.items() if k in flat})
+            stage = {**stage, "overrides": flat}
+        pinned.append(stage)
+    return _merge(data, {"train": {"stages": pinned}})
 
 
 def _merge(base: dict, update: dict) -> dict:
@@ -439,6 +599,9 @@ def to_dict(config: Config) -> dict:
     """The resolved config as plain YAML-able data (tuples become lists)."""
 
     def convert(value: Any) -> Any:
+        if isinstance(value, StageConfig):
+            return {"name": value.name, "until": None if value.until is None else value.until.to_dict(),
+                    "overrides": {key: convert(v) for key, v in value.overrides}}
         if dataclasses.is_dataclass(value):
             return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
         if isinstance(value, tuple):
@@ -484,9 +647,12 @@ def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequen
             raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
         data = loaded or {}
         _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
+    command_line: dict[str, Any] = {}
     for text in overrides:
-        data = _merge(data, parse_override(text))
-    return from_dict(data)
+        parsed = parse_override(text)
+        data = _merge(data, parsed)
+        command_line.update({k: v for k, v in _flatten(parsed).items() if k != "train.stages"})
+    return from_dict(_pin_command_line(data, command_line))
 
 
 def save_config(config: Config, path: str | pathlib.Path) -> None:

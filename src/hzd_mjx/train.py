@@ -3,6 +3,7 @@
     python -m hzd_mjx.train                                      # default preset, best backend here
     python -m hzd_mjx.train --config configs/smoke.yaml --run-dir runs/smoke
     python -m hzd_mjx.train --config paper es.sigma=0.05 train.num_generations=500
+    python -m hzd_mjx.train --config recipe --seed 3               # stages and gates (configs/recipe.yaml)
     python -m hzd_mjx.train --run-dir runs/smoke --resume        # continue exactly where it stopped
     python -m hzd_mjx.train --config smoke --run-dir runs/smoke --resume   # the same: --config must match config.yaml
     python -m hzd_mjx.train --config cpu --coordinator 10.0.0.1:1234 --num-processes 2 --process-id 0
@@ -10,6 +11,8 @@
 Overrides are KEY=VALUE with dotted keys of the config (configs/*.yaml show them). Ctrl-C (or SIGTERM)
 finishes the current generation and saves a checkpoint. Metrics go to RUN_DIR/metrics.jsonl and
 RUN_DIR/tensorboard; checkpoints to RUN_DIR/gen_NNNNNN/; the resolved config to RUN_DIR/config.yaml.
+With train.stages the run moves through its stages (a line at each change); with train.gate_every the
+paper's gate suite runs on checkpoints beside the training (RUN_DIR/gates.jsonl, the best in RUN_DIR/best/).
 Exit status: 0 done, 1 training failed, 2 bad input (options, config, checkpoints), 130 aborted; errors are one line.
 """
 
@@ -36,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="where checkpoints and metrics go (default: runs/<preset>-<time>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its newest valid checkpoint")
     parser.add_argument("--backend", choices=("auto", "native", "mjx"), help="physics backend (overrides train.backend)")
+    parser.add_argument("--seed", type=int, metavar="N", help="the run's PRNG seed (overrides train.seed; default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per generation instead)")
     group = parser.add_argument_group("several processes or machines (JAX distributed runtime, gloo on CPU)")
     group.add_argument("--coordinator", help="HOST:PORT of process 0")
@@ -84,6 +88,8 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
     overrides = list(args.overrides)
     if args.backend:
         overrides.append(f"train.backend={args.backend}")
+    if args.seed is not None:
+        overrides.append(f"train.seed={args.seed}")
     if args.resume:
         if not args.run_dir:
             raise config_lib.ConfigError("config: --resume needs --run-dir DIR")
@@ -153,8 +159,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _line_logger(record: dict) -> None:
+    extra = f"  stage {record['stage_index'] + 1}" if "stage_index" in record else ""
+    extra += f"  gate: {record['gate']}" if "gate" in record else ""
     print(f"gen {record['generation']:5d}  mean {record['mean_return']:9.2f}  best {record['best_fitness']:9.2f}  "
-          f"len {record['mean_length_steps']:7.0f}  {record['samples_per_s']:9.0f} samples/s", flush=True)
+          f"len {record['mean_length_steps']:7.0f}  {record['samples_per_s']:9.0f} samples/s{extra}", flush=True)
 
 
 if __name__ == "__main__":
