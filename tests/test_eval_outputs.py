@@ -261,6 +261,16 @@ def test_suite_in_spawned_workers_and_task_errors(tmp_path):
     assert list(failing["errors"]) == ["speed_vy_+0.3"] and "\n" not in failing["errors"]["speed_vy_+0.3"]
 
 
+def test_eval_config_drops_a_runs_stages_and_gates():
+    """A checkpoint of a staged run carries its stages, whose episode lengths are training's: evaluation at
+    other rates must neither check nor keep them (a gate of the recipe preset once failed on that)."""
+    trained = config_lib.load_config("recipe")
+    assert trained.train.stages and trained.train.gate_every > 0
+    evaluated = suite.eval_config(trained)
+    assert evaluated.train.stages == () and evaluated.train.gate_every == 0 and evaluated.train.stop_when == "never"
+    assert evaluated.env.physics_dt_s == scenarios.PAPER_PHYSICS_DT_S and evaluated.policy == trained.policy
+
+
 def test_eval_config_forces_the_papers_rates():
     trained = config_lib.from_dict({"env": {"physics_dt_s": 0.002, "control_dt_s": 0.002, "episode_steps": 2500,
                                             "model_variant": "feet"}})
@@ -369,6 +379,13 @@ def test_cli_missing_checkpoint_is_one_line(capsys, tmp_path, clean_gl):
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--csv-hz", "50"], "--csv-hz: must be >= 100"),
     (["--floquet-eps", "0"], "--floquet-eps: must be > 0"),
+    (["--floquet-eps", "nan"], "--floquet-eps: must be a finite number, got nan"),
+    (["--csv-hz", "nan"], "--csv-hz: must be a finite number, got nan"),
+    (["--push-max-N", "inf"], "--push-max-N: must be a finite number, got inf"),
+    (["--push-tol-N", "nan"], "--push-tol-N: must be a finite number, got nan"),
+    (["--push-tol-N", "500"], "--push-tol-N: must be in (0, --push-max-N = 300)"),
+    (["--push-probes", "0"], "--push-probes: must be >= 1"),
+    (["--tick", "numpy"], "argument --tick: invalid choice: 'numpy'"),
     (["--scenario", "fixed_sped"], "scenario fixed_sped: no such file, and not a built-in scenario"),
     (["--skip", "everything"], "--skip: 'everything' is neither a selected scenario nor an analysis"),
     (["--scenario", "fixed_speed", "fixed_speed"], "two scenarios are named 'fixed_speed'"),
@@ -398,6 +415,15 @@ def test_cli_model_xml_errors(capsys, tmp_path, clean_gl):
     garbage.write_text("<mujoco><worldbody>")
     code, err = _run_cli(capsys, [*base, "--model-xml", str(garbage)])
     assert code == 2 and "\n" not in err and "MuJoCo cannot load it" in err
+    # A model that already has the servos (say, written with them): adding them again cannot compile; said
+    # before any task runs.
+    from hzd_mjx.robot import cassie
+
+    with_servos = tmp_path / "with_servos.xml"
+    with_servos.write_text(cassie.add_pd_actuators(cassie.make_spec("full", 0.0005)).to_xml())
+    code, err = _run_cli(capsys, [*base, "--model-xml", str(with_servos)])
+    assert code == 2 and "\n" not in err and "cannot add the PD servos: " in err and "repeated name" in err, err
+    assert not (tmp_path / "o").exists()
 
 
 def test_cli_unreadable_checkpoint_is_one_line(capsys, tmp_path, clean_gl):

@@ -20,6 +20,7 @@ settled before mujoco is first imported.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import pathlib
 import sys
@@ -69,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_args(args: argparse.Namespace) -> None:
-    """Value checks that need no files."""
+    """Value checks that need no files. Every number must be finite (an infinite push range never narrows,
+    a NaN tolerance compares false everywhere)."""
+    for flag, value in (("--csv-hz", args.csv_hz), ("--push-max-N", args.push_max_N), ("--push-tol-N", args.push_tol_N),
+                        ("--floquet-eps", args.floquet_eps)):
+        if not math.isfinite(value):
+            raise UsageError(f"{flag}: must be a finite number, got {value:g}")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
     if args.push_probes < 1:
@@ -78,8 +84,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--csv-hz: must be >= 100, got {args.csv_hz:g}")
     if args.push_max_N <= 0:
         raise UsageError(f"--push-max-N: must be > 0, got {args.push_max_N:g}")
-    if args.push_tol_N <= 0:
-        raise UsageError(f"--push-tol-N: must be > 0, got {args.push_tol_N:g}")
+    if not 0 < args.push_tol_N < args.push_max_N:
+        raise UsageError(f"--push-tol-N: must be in (0, --push-max-N = {args.push_max_N:g}), got {args.push_tol_N:g}")
     if args.floquet_eps <= 0:
         raise UsageError(f"--floquet-eps: must be > 0, got {args.floquet_eps:g}")
     if args.floquet_refine < 0:
@@ -148,6 +154,14 @@ def _check_model_xml(path: str) -> None:
         names.make_layout(model)
     except KeyError as error:
         raise UsageError(f"--model-xml {path}: {error.args[0]}") from None
+    from hzd_mjx.evaluate.suite import load_model
+
+    try:  # the evaluation adds the PD servos to the user's model: check now that they build, not per task
+        load_model(path, scenarios_lib.PAPER_PHYSICS_DT_S)
+    except Exception as error:  # noqa: BLE001 -- any failure to build them is bad input, said in one line
+        reason = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
+        reason = " ".join(str(reason).split()) or error.__class__.__name__
+        raise UsageError(f"--model-xml {path}: cannot add the PD servos: {reason}") from None
 
 
 def _load_checkpoint(path: str):

@@ -85,8 +85,8 @@ def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_D
     """The training config at the paper's rates (physics `physics_dt_s`, control 1 kHz) with the full
     collision model, whatever the training settings were, and deterministic: no initial-state noise,
     no random pushes or command changes (scenarios say what happens). The episode keeps its length
-    in seconds; the Newton solver gets EVAL_SOLVER_ITERATIONS (it stops early once converged); everything
-    else (termination limits, controller, policy) is kept."""
+    in seconds; the Newton solver gets EVAL_SOLVER_ITERATIONS (it stops early once converged); the training
+    run's stages and gates are dropped; everything else (termination limits, controller, policy) is kept."""
     substeps = int(round(PAPER_CONTROL_DT_S / physics_dt_s))
     episode_s = config.env.episode_steps * config.env.physics_dt_s
     episode_steps = substeps * max(1, int(round(episode_s / PAPER_CONTROL_DT_S)))
@@ -94,7 +94,9 @@ def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_D
                               model_variant="full", episode_steps=episode_steps, init_joint_noise_rad=0.0,
                               init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0,
                               solver_iterations=EVAL_SOLVER_ITERATIONS, ls_iterations=EVAL_SOLVER_ITERATIONS)
-    result = dataclasses.replace(config, env=env)
+    # Evaluation does not train: a run's stages and gates (whose episode lengths are training's) go.
+    train = dataclasses.replace(config.train, stages=(), gate_every=0, stop_when="never")
+    result = dataclasses.replace(config, env=env, train=train)
     result.check()
     return result
 

@@ -235,6 +235,8 @@ def add_pd_actuators(spec: mujoco.MjSpec) -> mujoco.MjSpec:
     """
     motors = {actuator.name: actuator for actuator in spec.actuators}
     for joint_name in names.MOTOR_JOINTS:
+        if joint_name not in motors:
+            raise KeyError(f"no actuator named {joint_name!r} (Agility's motor on that joint sets the torque limit)")
         motor = motors[joint_name]
         limit = abs(motor.gear[0]) * max(abs(motor.ctrlrange[0]), abs(motor.ctrlrange[1]))
         joint = spec.joint(joint_name)
