@@ -496,3 +496,55 @@ def test_a_failed_render_keeps_the_scores(tmp_path, monkeypatch):
     entry = report["scenarios"]["short_walk"]
     assert report["errors"] == {} and entry["video"] is None and entry["video_error"].startswith("video: no OpenGL")
     assert entry["survived_s"] == 2.0 and (tmp_path / "short_walk.csv").is_file()
+
+
+def test_an_interrupted_suite_keeps_its_finished_tasks_and_resume_completes_it(capsys, tmp_path, clean_gl,
+                                                                                monkeypatch):
+    """report.json holds every finished task while the suite runs (atomically rewritten); `--resume` runs only
+    what is missing. The synthetic walker stands in for the simulation; the second task 'crashes' the run."""
+    trained = config_lib.to_dict(config_lib.Config())
+    monkeypatch.setattr(cli, "_load_checkpoint", lambda path: (np.arange(5.0), config_lib.from_dict(trained), {}))
+    calls = []
+
+    def crashing_simulate(scenario, theta, config, model=None, record_qpos=False):
+        calls.append(scenario.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # as a Ctrl-C or a kill would end the run, mid-suite
+        return fake_simulate(scenario, theta, config, model, record_qpos)
+
+    monkeypatch.setattr(suite, "_simulate_fn", lambda context: crashing_simulate)
+    out = tmp_path / "out"
+    argv = ["--checkpoint", str(tmp_path), "--out", str(out), "--scenario", "speed_vx_+0.5", "speed_vx_+1.0",
+            "--no-progress", "--tick", "jax"]
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(argv)
+    partial = json.loads((out / "report.json").read_text())
+    assert set(partial["scenarios"]) == {"speed_vx_+0.5"} and partial["pending"] == ["speed_vx_+1.0"]
+    assert (out / "speed_vx_+0.5.csv").is_file() and not list(out.glob(".*partial"))
+    seen = []
+    monkeypatch.setattr(suite, "_simulate_fn", lambda context: fake_simulate_counting)
+
+    def fake_simulate_counting(scenario, theta, config, model=None, record_qpos=False):
+        seen.append(scenario.name)
+        return fake_simulate(scenario, theta, config, model, record_qpos)
+
+    assert cli.main([*argv, "--resume"]) == 0
+    assert seen == ["speed_vx_+1.0"]  # the finished scenario was not run again
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["scenarios"]) == {"speed_vx_+0.5", "speed_vx_+1.0"} and report["pending"] == []
+    assert report["run"]["resumed"] == ["speed_vx_+0.5"]
+    assert report["scenarios"]["speed_vx_+0.5"] == partial["scenarios"]["speed_vx_+0.5"]
+    # A report of another checkpoint is not resumed.
+    capsys.readouterr()
+    (tmp_path / "other").mkdir()
+    code, err = _run_cli(capsys, ["--checkpoint", str(tmp_path / "other"), "--out", str(out), "--resume",
+                                  "--scenario", "speed_vx_+0.5"])
+    assert code == 2 and "\n" not in err and "is the report of checkpoint" in err, err
+
+
+def test_cli_refuses_an_out_it_cannot_write(capsys, tmp_path, clean_gl):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, err = _run_cli(capsys, ["--checkpoint", str(tmp_path), "--out", str(blocker / "eval"), "--scenario",
+                                  "fixed_speed"])
+    assert code == 2 and "\n" not in err and f"--out {blocker / 'eval'}: {blocker} is not a directory" in err

@@ -26,22 +26,14 @@ import pathlib
 import sys
 
 from hzd_mjx.evaluate import scenarios as scenarios_lib
+from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_dir
 
 ANALYSES, SLOW_ANALYSES = scenarios_lib.ANALYSES, scenarios_lib.SLOW_ANALYSES
 RESERVED_NAMES = ("report", "limit_cycles", "floquet", "push_search", "eval_config")  # analysis outputs
 
 
-class UsageError(ValueError):
-    """Bad command-line input; the message is one line."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse prints usage and exits; we want one line
-        raise UsageError(f"{message} (see --help)")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m hzd_mjx.evaluate", description=__doc__.split("\n\n")[0],
+    parser = ArgumentParser(prog="python -m hzd_mjx.evaluate", description=__doc__.split("\n\n")[0],
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", help="a checkpoint or a training run directory (required)")
     parser.add_argument("--out", help="output directory (created if missing; required)")
@@ -64,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
     parser.add_argument("--floquet-eps", type=float, default=1e-3, help="finite-difference step of the return-map Jacobian (default 1e-3)")
     parser.add_argument("--floquet-refine", type=int, default=0, help="fixed-point iterations before differentiating (default 0)")
+    parser.add_argument("--resume", action="store_true",
+                        help="complete an interrupted evaluation in --out: keep the tasks its report.json finished")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and analyses, then exit")
     return parser
@@ -184,6 +178,24 @@ def _load_checkpoint(path: str):
     return theta, config, metadata
 
 
+def _previous_report(out: pathlib.Path, checkpoint: str) -> dict | None:
+    """The report.json an interrupted run left in out (None if there is none); UsageError if it is not
+    readable or belongs to another checkpoint."""
+    import json
+
+    path = out / "report.json"
+    if not path.exists():
+        return None
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise UsageError(f"--resume: cannot read {path}: {' '.join(str(error).split())}") from None
+    if not isinstance(report, dict) or report.get("checkpoint") != str(checkpoint):
+        found = report.get("checkpoint") if isinstance(report, dict) else None
+        raise UsageError(f"--resume: {path} is the report of checkpoint {found!r}, not {checkpoint!r}")
+    return report
+
+
 def _list_builtins() -> None:
     for name, scenario in scenarios_lib.builtin_scenarios().items():
         commands = ", ".join(f"t={c.t:g}: ({c.vx:+.1f}, {c.vy:+.1f})" for c in scenario.commands)
@@ -209,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         out = pathlib.Path(args.out)
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out: exists and is not a directory: {out}")
+        check_writable_dir(out, "--out")
+        previous = _previous_report(out, args.checkpoint) if args.resume else None
         video, video_problem = _settle_gl(args.video)
         if video_problem:
             print(f"{video_problem}; continuing without video", file=sys.stderr)
@@ -243,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
         "video_problem": video_problem,
     }
     jobs = 1 if args.tick == "numba" else (args.jobs or 1)  # numba: --jobs are the batches' threads
-    report = suite.run_suite(context, tasks, jobs, header, progress=not args.no_progress)
+    done = suite.finished_results(previous) if previous else None
+    if done:
+        print(f"evaluate: --resume keeps {len(done)} finished task(s) of {out / 'report.json'}", file=sys.stderr)
+    report = suite.run_suite(context, tasks, jobs, header, progress=not args.no_progress, done=done)
     print(f"evaluate: wrote {out / 'report.json'}", file=sys.stderr)
     return 1 if report["errors"] else 0

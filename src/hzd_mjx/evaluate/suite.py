@@ -311,9 +311,10 @@ def run_push_searches(context: EvalContext, tasks: list[PushSearchTask]) -> dict
 
 
 def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True,
-              quiet: bool = False) -> dict[str, dict]:
+              quiet: bool = False, on_result: Callable[[str, dict], None] | None = None) -> dict[str, dict]:
     """Runs the tasks with a progress bar, in batches (`batched`), or else task by task (in `jobs` spawned
-    processes when jobs > 1); a line per finished task goes to stderr unless quiet."""
+    processes when jobs > 1); a line per finished task goes to stderr unless quiet, and
+    on_result(task key, result) is called as each finishes."""
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
@@ -323,6 +324,8 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
             if trace and not quiet:
                 bar.write(trace.rstrip(), file=sys.stderr)
             results[key] = result
+            if on_result is not None:
+                on_result(key, result)
             bar.update(1)
             if not quiet:
                 bar.write(_describe(key, result), file=sys.stderr)
@@ -380,10 +383,13 @@ def _json_safe(value):
 
 
 def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
-    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry."""
+    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry; `pending` lists
+    the tasks without a result yet (a partial report, written while the suite runs)."""
     report = dict(header)
-    report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks if isinstance(task, ScenarioTask)}
-    searches = {task.direction: results[task_key(task)] for task in tasks if isinstance(task, PushSearchTask)}
+    report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks
+                           if isinstance(task, ScenarioTask) and task.scenario.name in results}
+    searches = {task.direction: results[task_key(task)] for task in tasks
+                if isinstance(task, PushSearchTask) and task_key(task) in results}
     report["max_push_N"] = {d: r.get("max_force_N") for d, r in searches.items()} if searches else None
     report["push_search"] = searches or None
     floquet = results.get("floquet")
@@ -394,29 +400,55 @@ def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
     report["limit_cycle"] = cycle["limit_cycle"] if cycle else None
     report["symmetry"] = cycle["symmetry"] if cycle else None
     report["errors"] = {key: result["error"] for key, result in results.items() if "error" in result}
+    report["pending"] = [task_key(task) for task in tasks if task_key(task) not in results]
     return _json_safe(report)
 
 
+def finished_results(report: dict) -> dict[str, dict]:
+    """The task results a report holds, by task key, without those that failed: what `run_suite(done=...)`
+    need not run again."""
+    results = {name: entry for name, entry in (report.get("scenarios") or {}).items()}
+    results.update({f"push_search/{d}": entry for d, entry in (report.get("push_search") or {}).items()})
+    if report.get("floquet"):
+        results["floquet"] = report["floquet"]
+    errors = report.get("errors") or {}
+    return {key: entry for key, entry in results.items() if isinstance(entry, dict) and "error" not in entry
+            and key not in errors}
+
+
 def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True,
-              quiet: bool = False) -> dict:
+              quiet: bool = False, done: dict[str, dict] | None = None) -> dict:
     """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
     out_dir None, only returns it. The report's "run" entry says which tick ran, in which batches, and the
-    wall time."""
+    wall time. done: results of tasks that need not run again (`finished_results` of an interrupted run's
+    report). While the suite runs, report.json holds what has finished so far (its `pending` lists the rest),
+    rewritten atomically after every task."""
     start = time.perf_counter()
     out = pathlib.Path(context.out_dir) if context.out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    results = run_tasks(context, tasks, jobs, progress, quiet)
-    report = build_report(results, tasks, header or {})
+    header = header or {}
+    results = {key: result for key, result in (done or {}).items() if key in {task_key(t) for t in tasks}}
+    remaining = [task for task in tasks if task_key(task) not in results]
+
+    def partial(key: str, result: dict) -> None:
+        results[key] = result
+        if out is not None:
+            _write_atomic(out / "report.json", json.dumps(build_report(results, tasks, header), indent=2,
+                                                          allow_nan=False) + "\n")
+
+    run_tasks(context, remaining, jobs, progress, quiet, on_result=partial)
+    report = build_report(results, tasks, header)
     searches = {d: r for d, r in (report["push_search"] or {}).items() if "error" not in r}
     if searches and out is not None:
         report["push_search_figure"] = plots.plot_push_search(searches, out / "push_search.png").name
     if batched(context):
-        batches = {"scenarios": [len(g) for g in _batches(tasks) if isinstance(g[0], ScenarioTask)],
-                   "push_search_per_round": context.push_probes * sum(isinstance(t, PushSearchTask) for t in tasks)}
+        batches = {"scenarios": [len(g) for g in _batches(remaining) if isinstance(g[0], ScenarioTask)],
+                   "push_search_per_round": context.push_probes * sum(isinstance(t, PushSearchTask) for t in remaining)}
         run = {"tick": "numba", "batches": batches, "threads": context.num_threads or "all"}
     else:
         run = {"tick": context.tick if context.simulate_fn is None else "custom", "jobs": jobs}
+    run["resumed"] = sorted(set(results) - {task_key(t) for t in remaining})
     report["run"] = dict(run, wall_s=round(time.perf_counter() - start, 2))
     if out is not None:
         _write_atomic(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
