@@ -241,7 +241,12 @@ class CheckpointManager:
             items["state"] = ocp.args.StandardSave(storable)
         path = self.path(generation)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        _checkpointer().save(path.resolve(), args=ocp.args.Composite(**items))
+        try:
+            _checkpointer().save(path.resolve(), args=ocp.args.Composite(**items))
+        except (OSError, ValueError) as error:  # a full disk: OSError from files, ValueError from tensorstore
+            reason = str(error).splitlines()[0][:200] if str(error) else ""
+            raise CheckpointError(f"checkpoint: {path}: cannot be written ({type(error).__name__}: {reason}); "
+                                  "the previous checkpoints are intact") from None
         _read(path, state)  # verify: raises if what landed on disk differs from what was given
         for old in self.generations()[: -self.keep]:
             shutil.rmtree(self.path(old))

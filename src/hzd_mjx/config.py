@@ -656,4 +656,9 @@ def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequen
 
 
 def save_config(config: Config, path: str | pathlib.Path) -> None:
-    pathlib.Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    """Writes the YAML beside `path` and renames it over `path`: a crash never leaves half a config (an
+    empty config.yaml would load as the defaults)."""
+    path = pathlib.Path(path)
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    partial.replace(path)

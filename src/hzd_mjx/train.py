@@ -25,7 +25,7 @@ import time
 
 from hzd_mjx import config as config_lib
 from hzd_mjx import usage
-from hzd_mjx.checkpoint import CheckpointError
+from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
 
 DEFAULT_CPU_PRESET = "cpu"
 DEFAULT_GPU_PRESET = "gpu"
@@ -84,6 +84,7 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
     """The run's config and run directory, validated before anything is compiled.
 
     With --resume: the run's saved config.yaml plus the overrides; a --config as well must resolve to the same.
+    A run killed before it wrote config.yaml is started afresh from --config (with --resume, nothing to resume).
     """
     overrides = list(args.overrides)
     if args.backend:
@@ -95,8 +96,9 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
             raise config_lib.ConfigError("config: --resume needs --run-dir DIR")
         run_dir = pathlib.Path(args.run_dir)
         saved = run_dir / "config.yaml"
-        if not saved.exists():
+        if not saved.exists() and not args.config:
             raise config_lib.ConfigError(f"config: --resume: {saved} not found (is {run_dir} a run directory?)")
+    if args.resume and saved.exists():
         config = config_lib.load_config(saved, overrides)
         if args.config:
             differing = _differing_keys(config_lib.to_dict(config_lib.load_config(args.config, overrides)),
@@ -128,14 +130,17 @@ def main(argv: list[str] | None = None) -> int:
         from hzd_mjx.backends import resolve_backend
 
         backend = resolve_backend(config.train.backend)
-        if run_dir.exists() and any(run_dir.glob("gen_*")) and not args.resume:
+        complete = CheckpointManager(run_dir).generations()  # a temporary left by a killed write is no checkpoint
+        if complete and not args.resume:
             raise config_lib.ConfigError(f"config: run directory {run_dir} already holds checkpoints; pass --resume to continue it "
                                          "or choose a new --run-dir")
+        if args.resume and not complete:
+            print(f"--resume: no complete checkpoint in {run_dir} yet: starting at generation 0")
         from hzd_mjx.trainer import Trainer
 
         print(f"hzd_mjx.train: backend {backend}, population {config.es.population_size}, "
               f"{config.train.num_generations} generations, run dir {run_dir}")
-        trainer = Trainer(config, run_dir, resume=args.resume,
+        trainer = Trainer(config, run_dir, resume=bool(args.resume and complete),
                           log_fn=_line_logger if args.no_progress else None)
     except (usage.UsageError, config_lib.ConfigError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -1,0 +1,148 @@
+"""Faults while training: SIGKILL at random moments (also mid-checkpoint), a full disk during a checkpoint write.
+
+Nothing is lost: every resume starts from the newest complete checkpoint, at most train.checkpoint_every
+generations are redone, a half-written checkpoint (orbax's `gen_NNNNNN.orbax-checkpoint-tmp`) is never loaded
+and is removed when that generation is saved again, and the run ends with the parameters of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hzd_mjx import checkpoint
+from hzd_mjx.checkpoint import CheckpointManager
+from hzd_mjx.train import main
+
+CHECKPOINT_EVERY = 2
+NUM_GENERATIONS = 30
+TINY = ["env.episode_steps=200", "es.population_size=4", f"train.checkpoint_every={CHECKPOINT_EVERY}",
+        "train.keep_checkpoints=2", "train.backend=native", f"train.num_generations={NUM_GENERATIONS}"]
+# Each kill is one process start (~10 s here with JAX's persistent compilation cache, ~16 s without).
+NUM_KILLS = 10
+TEMPORARY = ".orbax-checkpoint-tmp"
+
+
+def _start(run_dir, log_path, env, resume: bool) -> subprocess.Popen:
+    command = [sys.executable, "-m", "hzd_mjx.train", "--no-progress", "--config", "smoke", "--run-dir", str(run_dir),
+               *TINY, *(["--resume"] if resume else [])]
+    with open(log_path, "w") as log:
+        return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+
+
+def _temporaries(run_dir) -> list[str]:
+    return sorted(name for name in os.listdir(run_dir) if TEMPORARY in name) if run_dir.is_dir() else []
+
+
+def _newest_complete(run_dir) -> int:
+    generations = CheckpointManager(run_dir).generations()
+    return generations[-1] if generations else 0
+
+
+def _reached(run_dir) -> int:
+    """The newest generation trained (metrics.jsonl is written before that generation's checkpoint)."""
+    path = run_dir / "metrics.jsonl"
+    lines = path.read_text().splitlines() if path.exists() else []
+    return max((json.loads(line)["generation"] for line in lines), default=0)  # a torn line fails here
+
+
+def _kill_when(process: subprocess.Popen, mode: str, run_dir, rng: random.Random, deadline: float) -> None:
+    """SIGKILLs `process`: 'early' after a random 0.2-4 s (while it imports and builds); 'mid-write' as soon as a
+    checkpoint's temporary directory appears (orbax writes it, then renames it); 'after' a random 0-0.3 s after
+    its first new complete checkpoint."""
+    start_newest = _newest_complete(run_dir)
+    if mode == "early":
+        time.sleep(rng.uniform(0.2, 4.0))
+    while mode != "early" and process.poll() is None and time.time() < deadline:
+        if mode == "mid-write" and _temporaries(run_dir):
+            break
+        if mode == "after" and _newest_complete(run_dir) > start_newest:
+            time.sleep(rng.uniform(0.0, 0.3))
+            break
+        time.sleep(0.001)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+
+
+def test_sigkill_at_random_moments_loses_nothing(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    straight = tmp_path / "straight"  # uninterrupted; also fills the compilation cache the killed runs use
+    assert _start(straight, tmp_path / "straight.log", env, resume=False).wait(timeout=300) == 0
+
+    rng = random.Random(27)
+    # A kill before anything is written, one in the run's first checkpoint write, then a seeded mix.
+    modes = ["early", "mid-write"] + rng.sample(["early", "mid-write", "mid-write", "after", "after", "after", "after", "after"], 8)
+    modes = modes[:NUM_KILLS]
+    run_dir = tmp_path / "killed"
+    deadline = time.time() + 600
+    torn = 0
+    for index, mode in enumerate(modes):
+        newest = _newest_complete(run_dir)
+        log_path = tmp_path / f"killed_{index}.log"
+        process = _start(run_dir, log_path, env, resume=index > 0)
+        _kill_when(process, mode, run_dir, rng, deadline)
+        assert process.returncode == -signal.SIGKILL, (mode, log_path.read_text()[-2000:])
+        log = log_path.read_text()
+        # The process started from the newest complete checkpoint there was (none: generation 0).
+        started = re.search(r"resumed from generation (\d+)|(starting at generation 0)", log)
+        if started:
+            assert int(started.group(1) or 0) == newest, (index, mode, log[-2000:])
+        if mode == "mid-write":
+            torn += bool(_temporaries(run_dir))
+        # At most train.checkpoint_every generations trained and not saved.
+        assert _reached(run_dir) - _newest_complete(run_dir) <= CHECKPOINT_EVERY, (index, mode)
+    assert torn >= 2, "no kill landed inside a checkpoint write"  # the first checkpoint's write, at least
+
+    newest = _newest_complete(run_dir)
+    completed = _start(run_dir, tmp_path / "final.log", env, resume=True).wait(timeout=300)
+    log = (tmp_path / "final.log").read_text()
+    assert completed == 0, log[-2000:]
+    assert f"resumed from generation {newest}" in log or newest == 0
+    assert "damaged" not in log
+    assert _temporaries(run_dir) == []  # each half-written checkpoint was removed when its generation was saved again
+    assert CheckpointManager(run_dir).generations() == [NUM_GENERATIONS - CHECKPOINT_EVERY, NUM_GENERATIONS]
+    mean, _, metadata = checkpoint.load_params(run_dir)
+    reference, _, _ = checkpoint.load_params(straight)
+    assert metadata["generation"] == NUM_GENERATIONS
+    assert checkpoint.params_sha256(mean) == checkpoint.params_sha256(reference)  # bit for bit
+
+
+def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capsys):
+    """ENOSPC injected where orbax commits the written temporary directory: one line, exit 1, the previous
+    checkpoint intact and used by --resume."""
+    from orbax.checkpoint._src.path import atomicity
+
+    finalize = atomicity.AtomicRenameTemporaryPath.finalize
+
+    async def full_disk_at_generation_4(self):
+        if self.get_final().name == "gen_000004":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return await finalize(self)
+
+    monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", full_disk_at_generation_4)
+    run_dir = tmp_path / "run"
+    command = ["--no-progress", "--config", "smoke", "--run-dir", str(run_dir), *TINY[:-1], "train.num_generations=6"]
+    assert main(command) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"error: training failed: checkpoint: {run_dir / 'gen_000004'}: cannot be written"), lines
+    assert "No space left on device" in lines[0]
+    assert CheckpointManager(run_dir).generations() == [2]
+    assert checkpoint.load_params(run_dir)[2]["generation"] == 2  # intact: its hashes verify
+
+    monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", finalize)  # space freed
+    assert main([*command, "--resume"]) == 0
+    out = capsys.readouterr().out
+    assert "resumed from generation 2" in out
+    assert checkpoint.load_params(run_dir)[2]["generation"] == 6
+    assert _temporaries(run_dir) == []
