@@ -145,3 +145,47 @@ def test_state_triggered_bouncing_ball_with_a_kick():
     assert result.stable
     _, residual = refine_fixed_point(return_map, np.array([2.0]), num_iters=0)
     assert residual == pytest.approx(abs(restitution * 2.0 + kick - 2.0), abs=1e-6)
+
+
+def test_the_stride_map_fit_recovers_a_known_linear_map():
+    """`decay.fit_stride_map` on deviations that a known 6-d linear map (a damped rotation pair, two real
+    modes, two fast ones) carries from stride to stride, observed through a random 10-d embedding."""
+    from hzd_mjx.evaluate import decay
+
+    rng = np.random.default_rng(5)
+    angle = 0.6
+    block = 0.86 * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    matrix = scipy.linalg.block_diag(block, np.diag([0.7, -0.5, 0.2, 0.1]))
+    basis = rng.standard_normal((10, 6))
+    runs, strides = 12, 10
+    latent = np.zeros((runs, strides, 6))
+    latent[:, 0] = rng.standard_normal((runs, 6))
+    for k in range(1, strides):
+        latent[:, k] = latent[:, k - 1] @ matrix.T
+    reference = rng.standard_normal((strides, 10))
+    data = decay.StrideData(reference, reference + latent @ basis.T, 0, ())
+    fit = decay.fit_stride_map(data, energy=1.0 - 1e-12, max_rank=6)
+    found = sorted(abs(complex(*m)) for m in fit["multipliers"])
+    np.testing.assert_allclose(found, sorted(np.abs(np.linalg.eigvals(matrix))), atol=1e-6)
+    assert fit["max_abs"] == pytest.approx(0.86, abs=1e-6) and fit["fit_residual"] < 1e-8
+    measured = decay.decay_factor(data)["factor_per_stride"]
+    assert 0.7 < measured < 0.9  # the slowest mode's 0.86 dominates the norm's decay
+
+
+def test_the_shipped_gaits_multiplier_predicts_the_decay_of_a_small_push():
+    """Issue 25's check on the shipped policy at 0.5 m/s: after 10-20 N pushes of 0.1 s, the deviation from
+    the unpushed run shrinks each stride by a factor within 0.1 of the fitted stride map's largest
+    |multiplier| (both below 1: the gait is stable, whatever the pelvis-only finite differences say)."""
+    import pathlib
+
+    from hzd_mjx import checkpoint, config as config_lib
+    from hzd_mjx.evaluate import decay, suite
+
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
+    theta, config_dict, _ = checkpoint.load_params(shipped)
+    config = suite.eval_config(config_lib.from_dict(config_dict))
+    data = decay.record_strides(np.asarray(theta), config, num_runs=8, speed=0.5, num_strides=10)
+    assert not np.isnan(data.pushed).any()
+    fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
+    assert fit["max_abs"] < 1.0 and measured < 1.0
+    assert abs(fit["max_abs"] - measured) < 0.1, (fit["max_abs"], measured)

@@ -217,10 +217,34 @@ def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
         batched = context.tick == "numba"  # its map takes the Jacobian's points as one batch
     result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters, batched)
     summary = result.to_json()
+    if batched:
+        summary["data_driven"] = stride_map_check(context, model)
     if context.out_dir is not None:
         summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
     summary.update(speed=task.speed, eps=task.eps)
     return summary
+
+
+STRIDE_MAP_SPEEDS = (0.0, 0.5, 1.0)  # m/s, the data-driven stride map's commands
+
+
+def stride_map_check(context: EvalContext, model=None) -> dict:
+    """The data-driven cross-check of the Floquet analysis (`decay`): at each of STRIDE_MAP_SPEEDS, 16
+    small pushes (10-20 N, 0.1 s) in one numba batch, the least-squares stride map's dominant multipliers and
+    the measured stride-by-stride decay of the pushes' deviation."""
+    from hzd_mjx.evaluate import decay
+
+    checks = {}
+    for speed in STRIDE_MAP_SPEEDS:
+        try:
+            data = decay.record_strides(context.theta, context.config, speed=speed, model=model,
+                                        num_threads=context.num_threads)
+            fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)
+            checks[f"{speed:g}"] = dict(fit, measured_decay_per_stride=measured["factor_per_stride"],
+                                        num_fell=int(np.isnan(data.pushed[:, -1, 0]).sum()))
+        except Exception as error:  # noqa: BLE001 -- a gait that falls has no stride map; say why, keep the rest
+            checks[f"{speed:g}"] = {"error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
+    return checks
 
 
 def task_key(task) -> str:
@@ -251,7 +275,12 @@ def _describe(key: str, result: dict) -> str:
         return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
     if "max_force_N" in result:
         return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
-    return f"{key}: max |multiplier| {result['floquet_max_abs']:.3f}"
+    line = f"{key}: max |multiplier| {result['floquet_max_abs']:.3f} (pelvis map, finite differences)"
+    for speed, check in (result.get("data_driven") or {}).items():
+        line += (f"; {speed} m/s from pushes: {check['max_abs']:.3f}, measured decay {check['measured_decay_per_stride']:.3f}"
+                 f" a stride" if "error" not in check and check["measured_decay_per_stride"] is not None
+                 else f"; {speed} m/s from pushes: {check.get('error', 'no decay measured')}")
+    return line
 
 
 def batched(context: EvalContext) -> bool:
