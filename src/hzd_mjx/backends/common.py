@@ -51,3 +51,15 @@ def batch_episodes(task: core.Task, keys: jax.Array) -> episode_lib.Episode:
 def batch_initial_qpos(index: ModelIndex, episodes: episode_lib.Episode) -> jax.Array:
     standing = jnp.asarray(index.standing_qpos, jnp.float32)
     return jax.vmap(lambda e: episode_lib.initial_qpos(standing, index.layout, e))(episodes)
+
+
+def make_batch_start(task: core.Task, index: ModelIndex, control_dt_s: float):
+    """jitted (thetas (N, P), episodes, qpos (N, nq), qvel, site_xpos, subtree_com) -> the batched `core.Carry`
+    of a rollout's tick 0 (`core.Task.start` on the robots those arrays describe)."""
+
+    def start(thetas, episodes, qpos, qvel, site_xpos, subtree_com):
+        time_s = jnp.asarray(0).astype(jnp.float32) * control_dt_s
+        robots = jax.vmap(lambda *a: robot_from_arrays(index, time_s, *a))(qpos, qvel, site_xpos, subtree_com)
+        return jax.vmap(task.start)(thetas, episodes, robots)
+
+    return jax.jit(start)

@@ -87,10 +87,6 @@ class NativeBackend:
             time_s = tick.astype(jnp.float32) * dt
             return jax.vmap(lambda *a: common.robot_from_arrays(index, time_s, *a))(qpos, qvel, site_xpos, subtree_com)
 
-        def start(thetas, episodes, qpos, qvel, site_xpos, subtree_com):
-            robots = observe(jnp.asarray(0), qpos, qvel, site_xpos, subtree_com)
-            return jax.vmap(task.start)(thetas, episodes, robots)
-
         def tick(tick_index, layers, carry, episodes, qpos, qvel, site_xpos, subtree_com, finite):
             thetas = jax.vmap(lambda tree: ravel_pytree(tree)[0])(layers)  # folded away by XLA, see above
             robots = observe(tick_index, qpos, qvel, site_xpos, subtree_com)
@@ -99,7 +95,7 @@ class NativeBackend:
 
         self._episodes = jax.jit(lambda keys: common.batch_episodes(task, keys))
         self._initial_qpos = jax.jit(lambda episodes: common.batch_initial_qpos(index, episodes))
-        self._start = jax.jit(start)
+        self._start = common.make_batch_start(task, index, dt)
         self._tick = jax.jit(tick)
         self._layers = jax.jit(jax.vmap(task.policy.unravel))
         self._result = jax.jit(jax.vmap(task.result))

@@ -508,7 +508,7 @@ def _tick_one(tick, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur
         for j in range(3):
             xfrc[pelvis, j] = 0.0
         return False
-    t = _tick_time(tick, dt)
+    t = tick_time(tick, dt)
     pz = qpos[2]
     qw, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
     lvx, lvy = qvel[0], qvel[1]
@@ -727,19 +727,25 @@ def _tick_one(tick, expected_time, theta, row, ist, cmd_t, cmd, push_t, push_dur
 
 
 @numba.njit(cache=True, inline="always")
-def _tick_time(tick, dt):
-    """The JAX tick's float32 clock at a tick, s."""
+def tick_time(tick, dt):
+    """The JAX tick's float32 clock at a tick, s (callable from Python too)."""
     return np.float64(np.float32(tick) * np.float32(dt))
 
 
 @numba.njit(cache=True, inline="always")
-def _command(cmd_t, cmd, t):
-    """`episode.command_at`: the command segment in force at t -> (vx, vy)."""
+def command_segment(cmd_t, t):
+    """`episode.command_at`'s row: the index of the command segment in force at t (callable from Python too)."""
     segment = -1
     for k in range(cmd_t.shape[0]):
         if cmd_t[k] <= t:
             segment += 1
-    segment = min(max(segment, 0), cmd_t.shape[0] - 1)
+    return min(max(segment, 0), cmd_t.shape[0] - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _command(cmd_t, cmd, t):
+    """`episode.command_at`: the command in force at t -> (vx, vy)."""
+    segment = command_segment(cmd_t, t)
     return cmd[segment, 0], cmd[segment, 1]
 
 
@@ -756,7 +762,7 @@ def _record(k, tick, qpos, qvel, row, ist, cmd_t, cmd, pelvis_force, dt, state_o
     ticks_out[R_STEP_START_T] = row[F_STEP_START_T]
     for j in range(3):
         ticks_out[R_FORCE + j] = pelvis_force[j]
-    cx, cy = _command(cmd_t, cmd, _tick_time(tick, dt))
+    cx, cy = _command(cmd_t, cmd, tick_time(tick, dt))
     ticks_out[R_COMMAND], ticks_out[R_COMMAND + 1] = cx, cy
 
 
