@@ -32,17 +32,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def pin_to_one_core(core: int) -> int | None:
-    """One core, one numba thread, one XLA thread; call before numba and jax are imported."""
+    """One core, one numba thread, one XLA thread (latency.py's pinning); call before numba and jax are imported."""
     os.environ["NUMBA_NUM_THREADS"] = "1"
-    flags = os.environ.get("XLA_FLAGS", "")
-    os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1".strip()
     os.environ.setdefault("MUJOCO_GL", "disable")
-    if core < 0 or not hasattr(os, "sched_setaffinity"):
-        return None
-    available = sorted(os.sched_getaffinity(0))
-    core = available[core % len(available)]
-    os.sched_setaffinity(0, {core})
-    return core
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    from latency import pin_to_one_core as pin
+
+    return pin(core)
 
 
 def main(argv: list[str] | None = None) -> int:
