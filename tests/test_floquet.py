@@ -189,3 +189,45 @@ def test_the_shipped_gaits_multiplier_predicts_the_decay_of_a_small_push():
     fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
     assert fit["max_abs"] < 1.0 and measured < 1.0
     assert abs(fit["max_abs"] - measured) < 0.1, (fit["max_abs"], measured)
+
+
+def test_the_stride_map_fit_on_a_forced_damped_oscillator_simulated_in_mujoco():
+    """Validation in MuJoCo: a mass on a spring and damper (a slide joint's stiffness and damping), forced by
+    F cos(w t); its stroboscopic map at the forcing period T has the multipliers exp(lambda T) of
+    lambda = -c / 2m +- i sqrt(k/m - (c / 2m)^2). Runs from perturbed starts, sampled once a period, fitted as
+    the walking gait's strides are (`decay.fit_stride_map`)."""
+    import mujoco
+
+    from hzd_mjx.evaluate import decay
+
+    mass, stiffness, damping, force, omega, dt = 1.0, 40.0, 0.6, 2.0, 5.0, 1e-4
+    xml = f"""<mujoco><option timestep="{dt}" integrator="RK4" gravity="0 0 0"/>
+      <worldbody><body><joint name="x" type="slide" axis="1 0 0" stiffness="{stiffness}" damping="{damping}"/>
+      <geom type="sphere" size="0.1" mass="{mass}" contype="0" conaffinity="0"/></body></worldbody>
+      <actuator><motor joint="x" gear="1"/></actuator></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    period = 2 * np.pi / omega
+    steps = int(round(period / dt))
+    rng = np.random.default_rng(1)
+
+    def strides(x0, v0, count):
+        data = mujoco.MjData(model)
+        data.qpos[0], data.qvel[0] = x0, v0
+        samples = [[x0, v0]]
+        for _ in range(count):
+            for _ in range(steps):
+                data.ctrl[0] = force * np.cos(omega * data.time)
+                mujoco.mj_step(model, data)
+            samples.append([data.qpos[0], data.qvel[0]])
+        return np.array(samples)
+
+    reference = strides(0.0, 0.0, 6)
+    pushed = np.stack([strides(*rng.normal(0, 0.05, 2), 6) for _ in range(4)])
+    fit = decay.fit_stride_map(decay.StrideData(reference, pushed, 0, ()), energy=1.0 - 1e-12, max_rank=2)
+    rate = damping / (2 * mass)
+    frequency = np.sqrt(stiffness / mass - rate ** 2)
+    expected = np.exp((-rate + 1j * frequency) * period)
+    found = [complex(*m) for m in fit["multipliers"]]
+    assert fit["rank"] == 2
+    assert abs(found[0] - expected) < 1e-3 or abs(found[0] - np.conj(expected)) < 1e-3, (found, expected)
+    assert abs(fit["max_abs"] - np.exp(-rate * period)) < 1e-3
