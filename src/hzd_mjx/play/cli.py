@@ -28,7 +28,7 @@ from hzd_mjx.play import keys as keys_lib
 from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_file
 
 DEFAULT_CHECKPOINT = pathlib.Path(__file__).resolve().parents[3] / "checkpoints" / "cassie_walk"
-SYNC_HZ = 60.0  # viewer frames per second of simulated time
+SYNC_HZ = 60.0  # viewer frames per second, at most, of the wall clock and of the play clock
 OVERLAY_HZ = 5.0  # overlay updates per second of wall time
 
 
@@ -178,28 +178,28 @@ def run_viewer(player) -> int:
         if name is not None:
             pressed.put(name)
 
-    dt = player.config.env.control_dt_s
-    sync_every = max(1, round(1 / (SYNC_HZ * dt)))
     with mujoco.viewer.launch_passive(player.model, player.data, key_callback=on_key) as viewer:
         wall0, sim0 = time.perf_counter(), player.time_s
         window, overlay_due = (wall0, sim0), wall0  # (wall s, play s) at the last overlay; when the next is due
+        frame_due, sim_frame_due = wall0, sim0  # the next frame, by the wall clock and by the play clock
         while viewer.is_running():
             names = []
             while not pressed.empty():
                 names.append(pressed.get())
             player.tick(names)
-            if player.num_ticks % sync_every:
-                continue
-            viewer.sync()  # the viewer clears xfrc_applied and writes its mouse perturbation there
-            player.external_xfrc[:] = player.data.xfrc_applied
             now = time.perf_counter()
-            if now >= overlay_due:
-                rtf = (player.time_s - window[1]) / max(now - window[0], 1e-9)
-                window, overlay_due = (now, player.time_s), now + 1.0 / OVERLAY_HZ
-                labels, values = _overlay(player, rtf)
-                viewer.set_texts((mujoco.mjtFontScale.mjFONTSCALE_150, mujoco.mjtGridPos.mjGRID_TOPLEFT, labels, values))
+            if now >= frame_due and player.time_s >= sim_frame_due:  # at most SYNC_HZ frames a second of either clock
+                viewer.sync()  # the viewer clears xfrc_applied and writes its mouse perturbation there
+                player.external_xfrc[:] = player.data.xfrc_applied
+                frame_due, sim_frame_due = time.perf_counter() + 1.0 / SYNC_HZ, player.time_s + 1.0 / SYNC_HZ
+                if now >= overlay_due:
+                    rtf = (player.time_s - window[1]) / max(now - window[0], 1e-9)
+                    window, overlay_due = (now, player.time_s), now + 1.0 / OVERLAY_HZ
+                    labels, values = _overlay(player, rtf)
+                    viewer.set_texts((mujoco.mjtFontScale.mjFONTSCALE_150, mujoco.mjtGridPos.mjGRID_TOPLEFT, labels,
+                                      values))
             ahead = (player.time_s - sim0) - (now - wall0)
-            if ahead > 0:
+            if ahead > 0.002:
                 time.sleep(ahead)
             elif ahead < -0.2:  # slower than real time: do not try to catch up later
                 wall0, sim0 = now, player.time_s
