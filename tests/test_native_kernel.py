@@ -280,7 +280,8 @@ def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
 def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     """`NativeBackend.run_recorded`: recording changes no bit of the results or states; each simulation runs its
     own number of ticks; the rows are the states the ticks read (row 0 the reset pose, row k + 1 the state after
-    row k's physics, continued by a saved start), and a fall's row is the last."""
+    row k's physics; a run continued from a saved start goes on as the one run did, to the solver's warm start),
+    and a fall's row is the last."""
     name, config, ref, numba_backend, thetas = variant
     episodes = ref._episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
     limits = np.array([config.env.num_ticks, 50, 1, config.env.num_ticks, 120, 7])
@@ -307,8 +308,10 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     rest = numba_backend.run_recorded(thetas, episodes, 20, capacity=20, start=short.end)
     walked = [b for b in range(NUM_ENVS) if min(record.length[b], limits[b]) >= 50]
     assert walked
-    for b in walked:
-        np.testing.assert_array_equal(rest.recording.state[b, :20], record.state[b, 30:50])
-        np.testing.assert_array_equal(rest.recording.ticks[b, :20], record.ticks[b, 30:50])
+    for b in walked:  # the continuation restarts MuJoCo's solver warm start (mj_resetData), so not to the bit
+        np.testing.assert_array_equal(rest.recording.state[b, 0], record.state[b, 30])
+        np.testing.assert_allclose(rest.recording.state[b, :20], record.state[b, 30:50], atol=1e-6)
+        np.testing.assert_array_equal(rest.recording.ticks[b, :20, :native_kernel.R_FORCE],
+                                      record.ticks[b, 30:50, :native_kernel.R_FORCE])
     commands = record.ticks[0, :record.length[0], native_kernel.R_COMMAND:native_kernel.R_COMMAND + 2]
     assert set(map(tuple, commands.astype(np.float32))) <= set(map(tuple, np.asarray(episodes.command[0])))
