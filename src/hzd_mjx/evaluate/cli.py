@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
     parser.add_argument("--push-max-N", type=float, default=300.0, help="upper end of the push search (default 300)")
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
-    parser.add_argument("--floquet-eps", type=float, default=1e-3, help="finite-difference step of the return-map Jacobian (default 1e-3)")
+    parser.add_argument("--floquet-eps", type=float, default=2e-3, help="finite-difference step of the stride map (rad, m; x10 for velocities; default 2e-3)")
     parser.add_argument("--floquet-refine", type=int, default=0, help="fixed-point iterations before differentiating (default 0)")
     parser.add_argument("--resume", action="store_true",
                         help="complete an interrupted evaluation in --out: keep the tasks its report.json finished")

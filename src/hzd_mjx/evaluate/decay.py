@@ -26,7 +26,7 @@ from hzd_mjx.hzd import symmetry
 def section_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     """(nq + nv - 4,) the state at a section without the neutral coordinates (plane position x, y and yaw):
     pelvis height, roll, pitch, every other qpos; pelvis velocity in the heading frame, body angular
-    velocity, every other qvel. SI units (m, rad, m/s, rad/s)."""
+    velocity, every other qvel. SI units (m, rad, m/s, rad/s). `section_columns` picks the ones compared."""
     w, x, y, z = qpos[3:7]
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
@@ -36,11 +36,24 @@ def section_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     return np.concatenate([[qpos[2], roll, pitch], qpos[7:], heading_v, qvel[3:]])
 
 
+def section_columns(model) -> np.ndarray:
+    """Indices into `section_state` of the coordinates the stride map is fitted on: all but those of ball
+    joints (Cassie's Achilles rods: their spin about their own axis is neutral, a multiplier just below 1
+    that no push excites on purpose, and the rest of their orientation is fixed by the closed chain)."""
+    import mujoco
+
+    drop = []
+    for joint in np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_BALL):
+        q, v = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
+        drop += [3 + (i - 7) for i in range(q, q + 4)] + [3 + (model.nq - 7) + dof for dof in range(v, v + 3)]
+    return np.setdiff1d(np.arange(model.nq + model.nv - 4), drop)
+
+
 @dataclasses.dataclass(frozen=True)
 class StrideData:
     """Section states of a reference run and of pushed runs, stride by stride from the first push on."""
 
-    reference: np.ndarray  # (K, n) the unpushed run
+    reference: np.ndarray  # (K, n) the unpushed run (`section_state`'s `section_columns`)
     pushed: np.ndarray  # (S, K, n) each pushed run (NaN from a fall on)
     first_stride: int  # index (in K) of the first section after every push has ended
     pushes: tuple[Push, ...]  # (S,) the push of each run
@@ -77,12 +90,13 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
     sections = np.flatnonzero((reference_ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
                               & (np.abs(t - reference_ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt)
                               & (t >= settle_s - 1e-9))
-    states = np.full((len(chosen), len(sections), nq + backend.model.nv - 4), np.nan)
+    columns = section_columns(backend.model)
+    states = np.full((len(chosen), len(sections), len(columns)), np.nan)
     for b in range(len(chosen)):
         for k, tick in enumerate(sections):
             if tick < record.length[b] and record.ticks[b, tick, kernel.R_ALIVE]:
                 row = record.state[b, tick]
-                states[b, k] = section_state(row[:nq], row[nq:])
+                states[b, k] = section_state(row[:nq], row[nq:])[columns]
     last_push_end = max(p.t + p.duration_s for p in pushes)
     first = int(np.searchsorted(t[sections], last_push_end))
     return StrideData(states[0], states[1:], first, tuple(pushes))

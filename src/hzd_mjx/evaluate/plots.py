@@ -139,6 +139,29 @@ def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Pat
     return _save(figure, path)
 
 
+def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> pathlib.Path:
+    """Floquet multipliers ([[re, im], ...] per label, e.g. per speed in m/s) in the complex plane with the
+    unit circle."""
+    figure, axes = _figure(1, 1, 4.8, 4.8)
+    ax = axes[0, 0]
+    angle = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(np.cos(angle), np.sin(angle), "k-", lw=0.8)
+    largest = 0.0
+    for (label, values), marker in zip(multipliers.items(), "osd^v<>"):
+        values = np.asarray(values, float).reshape(-1, 2)
+        if values.size:
+            largest = max(largest, float(np.hypot(values[:, 0], values[:, 1]).max()))
+        ax.plot(values[:, 0], values[:, 1], marker, ms=4, fillstyle="none", label=f"{label} m/s")
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re")
+    ax.set_ylabel("Im")
+    ax.set_title(f"Floquet multipliers, max |lambda| = {largest:.3f}")
+    ax.grid(alpha=0.3)
+    if multipliers:
+        ax.legend(loc="lower left", fontsize=8)
+    return _save(figure, path)
+
+
 def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | list[float] | None = None,
                   title: str = "", stage_starts: tuple[tuple[int, str], ...] | list = ()) -> pathlib.Path:
     """The training curve of a run (`trainer.read_metrics`): the population's mean and best episode

@@ -229,6 +229,47 @@ def _apply_reduced(qpos: np.ndarray, qvel: np.ndarray, x: np.ndarray) -> tuple[n
     return qpos, qvel
 
 
+def _constant_speed(speed: float, duration_s: float) -> Scenario:
+    return Scenario(name="return_map", duration_s=duration_s, commands=(Command(0.0, speed, 0.0),))
+
+
+def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
+                    settle_s: float = 10.0, num_threads: int = 0, phase: float = 0.0):
+    """Walks at `speed` m/s on the numba kernel for settle_s, then to the first Poincare section after it:
+    the tick at `phase` (tau, 0 <= phase < 1) of a right-stance step (phase 0: the tick it begins). Returns (start, period_ticks): the KernelStart
+    (one simulation) entering that tick (its state after the tick before, the controller's memory with it),
+    and one stride (two step times) in control ticks. Raises RuntimeError if the robot falls before it."""
+    dt = config.env.control_dt_s
+    if not 0.0 <= phase < 1.0:
+        raise ValueError(f"walk_to_section: phase must be in [0, 1), got {phase}")
+    scenario = _constant_speed(speed, settle_s + 2.0 + config.controller.step_time_s)
+    episode = _batched(scenario_episode(scenario), 1)
+    backend = _backend(config, 1, model, "numba", num_threads)
+    total = _num_ticks(scenario, config)
+    run = backend.run_recorded(_thetas(theta, 1), episode, total, capacity=total)
+    ticks = run.recording.ticks[0, :int(run.recording.length[0])]
+    t = np.arange(len(ticks)) * dt
+    sections = np.flatnonzero((t >= settle_s) & (ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
+                              & (np.abs(t - ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt) & (ticks[:, kernel.R_ALIVE] != 0))
+    if not sections.size:
+        raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
+    section = int(sections[0]) + int(round(phase * config.controller.step_time_s / dt))
+    if section >= len(ticks) or not ticks[section, kernel.R_ALIVE]:
+        raise RuntimeError(f"return map: the robot fell before the section after {settle_s} s at {speed} m/s")
+    start = backend.run_recorded(_thetas(theta, 1), episode, section).end
+    return start, int(round(2 * config.controller.step_time_s / dt))
+
+
+def run_from(theta: np.ndarray, config: Config, model: mujoco.MjModel | None, speed: float, start,
+             num_ticks: int, num_threads: int = 0):
+    """Continues every simulation of `start` (a KernelStart of m rows) for num_ticks control ticks at a
+    constant command of `speed` m/s, as one numba batch: the KernelRun (no recording)."""
+    count = len(start.qpos)
+    episode = _batched(scenario_episode(_constant_speed(speed, 1.0)), count)
+    return _backend(config, count, model, "numba", num_threads).run_recorded(
+        _thetas(theta, count), episode, num_ticks, start=start)
+
+
 def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
                     settle_s: float = 10.0, tick: Tick = "numba"):
     """The gait's stride-to-stride Poincare map on the reduced pelvis state.
@@ -247,21 +288,7 @@ def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
         return _make_return_map_jax(theta, config, model, speed, settle_s)
     if tick != "numba":
         raise ValueError(f"make_return_map: tick must be one of {TICKS}, got {tick!r}")
-    dt = config.env.control_dt_s
-    scenario = Scenario(name="return_map", duration_s=settle_s + 2.0, commands=(Command(0.0, speed, 0.0),))
-    episode = scenario_episode(scenario)
-    backend = _backend(config, 1, model, "numba")
-    total = _num_ticks(scenario, config)
-    run = backend.run_recorded(_thetas(theta, 1), _batched(episode, 1), total, capacity=total)
-    ticks = run.recording.ticks[0, :int(run.recording.length[0])]
-    t = np.arange(len(ticks)) * dt
-    sections = np.flatnonzero((t >= settle_s) & (ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
-                              & (np.abs(t - ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt) & (ticks[:, kernel.R_ALIVE] != 0))
-    if not sections.size:
-        raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
-    # The state entering the section tick, with the controller's memory after the tick before it.
-    base = backend.run_recorded(_thetas(theta, 1), _batched(episode, 1), int(sections[0])).end
-    period_ticks = int(round(2 * config.controller.step_time_s / dt))
+    base, period_ticks = walk_to_section(theta, config, model, speed, settle_s)
 
     def return_map(x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, float)
@@ -270,8 +297,7 @@ def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
         count = len(points)
         start = base.rows(np.zeros(count, int))
         start = dataclasses.replace(start, qpos=np.stack([q for q, _ in starts]), qvel=np.stack([v for _, v in starts]))
-        end = _backend(config, count, model, "numba").run_recorded(
-            _thetas(theta, count), _batched(episode, count), period_ticks, start=start)
+        end = run_from(theta, config, model, speed, start, period_ticks)
         if not np.all(end.end.ist[:, kernel.I_ALIVE] != 0) or np.any(end.result.diverged):
             raise RuntimeError("return map: the perturbed gait fell within one stride")
         images = np.stack([reduced_state(q, v) for q, v in zip(end.end.qpos, end.end.qvel)])

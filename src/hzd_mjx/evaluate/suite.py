@@ -73,7 +73,7 @@ class PushSearchTask:
 
 @dataclasses.dataclass(frozen=True)
 class FloquetTask:
-    eps: float = 1e-3
+    eps: float = 2e-3
     refine_iters: int = 0
     speed: float = 0.5
 
@@ -204,24 +204,50 @@ def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
 
 
 def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
-    """Floquet multipliers of the runner's step-to-step return map; writes floquet.png."""
+    """Floquet multipliers of the gait; writes floquet.png.
+
+    On the numba tick: the full-state stride map (`section_map.gait_floquet`: Newton shooting, the chart on
+    the constraint manifold) at each of STRIDE_MAP_SPEEDS, the step check (eps / 3, 3 eps) at task.speed,
+    and the data-driven stride map beside it (`stride_map_check`). On the JAX tick (or with a
+    make_return_map_fn): the pelvis-only map of `runner.make_return_map` at task.speed."""
     config = context.config
     model = load_model(context.model_xml, config.env.physics_dt_s)
+    if context.make_return_map_fn is None and context.tick == "numba":
+        return _run_full_state_floquet(context, task, model)
     if context.make_return_map_fn is not None:
         x_star, return_map_fn = context.make_return_map_fn(context.theta, config, model=model, speed=task.speed)
-        batched = False
     else:
         from hzd_mjx.evaluate.runner import make_return_map
 
         x_star, return_map_fn = make_return_map(context.theta, config, model=model, speed=task.speed, tick=context.tick)
-        batched = context.tick == "numba"  # its map takes the Jacobian's points as one batch
-    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters, batched)
+    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters)
     summary = result.to_json()
-    if batched:
-        summary["data_driven"] = stride_map_check(context, model)
     if context.out_dir is not None:
         summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
-    summary.update(speed=task.speed, eps=task.eps)
+    summary.update(method="pelvis", speed=task.speed, eps=task.eps)
+    return summary
+
+
+def _run_full_state_floquet(context: EvalContext, task: FloquetTask, model) -> dict:
+    from hzd_mjx.evaluate import section_map
+
+    speeds = {}
+    for speed in sorted(set(STRIDE_MAP_SPEEDS) | {task.speed}):
+        try:
+            speeds[f"{speed:g}"] = section_map.gait_floquet(
+                context.theta, context.config, model, speed, task.eps, num_threads=context.num_threads,
+                check_steps=speed == task.speed)
+        except Exception as error:  # noqa: BLE001 -- a gait that falls has no stride map; say why, keep the rest
+            speeds[f"{speed:g}"] = {"speed": speed, "error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
+    main = speeds[f"{task.speed:g}"]
+    summary = {"method": "full_state", "speed": task.speed, "eps": task.eps, "speeds": speeds,
+               "floquet_max_abs": main.get("max_abs"), "stable": main.get("stable"),
+               "multipliers": main.get("multipliers"), "fixed_point_residual": main.get("residual"),
+               "data_driven": stride_map_check(context, model)}
+    if context.out_dir is not None:
+        summary["figure"] = plots.plot_multipliers(
+            {key: entry["multipliers"] for key, entry in speeds.items() if entry.get("multipliers")},
+            pathlib.Path(context.out_dir) / "floquet.png").name
     return summary
 
 
@@ -275,7 +301,18 @@ def _describe(key: str, result: dict) -> str:
         return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
     if "max_force_N" in result:
         return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
-    line = f"{key}: max |multiplier| {result['floquet_max_abs']:.3f} (pelvis map, finite differences)"
+    if result.get("method") == "full_state":
+        parts = []
+        for speed, entry in result["speeds"].items():
+            if "max_abs" in entry:
+                check = ("" if "step_converged" not in entry else
+                         ", eps check " + ("ok" if entry["step_converged"] else "NOT converged"))
+                parts.append(f"{speed} m/s {entry['max_abs']:.3f} (residual {entry['residual']:.1e}{check})")
+            else:
+                parts.append(f"{speed} m/s: {entry.get('refused') or entry.get('error')}")
+        line = f"{key}: max |multiplier| (full state, finite differences) " + "; ".join(parts)
+    else:
+        line = f"{key}: max |multiplier| {result['floquet_max_abs']:.3f} (pelvis map, finite differences)"
     for speed, check in (result.get("data_driven") or {}).items():
         line += (f"; {speed} m/s from pushes: {check['max_abs']:.3f}, measured decay {check['measured_decay_per_stride']:.3f}"
                  f" a stride" if "error" not in check and check["measured_decay_per_stride"] is not None
@@ -378,7 +415,7 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
 
 
 def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
-               push_tol_N: float = 1.0, floquet_eps: float = 1e-3, floquet_refine: int = 0) -> list:
+               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0) -> list:
     """Slowest first (push searches, then Floquet, then scenarios), so parallel workers end together.
     The limit-cycle analysis runs on the fixed-speed scenario, added if not selected."""
     tasks: list = []
@@ -494,7 +531,7 @@ def _write_atomic(path: pathlib.Path, text: str) -> None:
 def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[Scenario] | None = None,
              analyses: set[str] | None = None, model_xml: str | None = None, tick: str = "numba",
              num_threads: int = 0, push_high_N: float = 300.0, push_tol_N: float = 1.0, push_probes: int = 4,
-             floquet_eps: float = 1e-3, floquet_refine: int = 0, out_dir: str | None = None,
+             floquet_eps: float = 2e-3, floquet_refine: int = 0, out_dir: str | None = None,
              progress: bool = False) -> dict:
     """The evaluation of the policy theta (P,) trained with `config` (any rates: `eval_config` sets the
     paper's), as a report dict, without files unless out_dir is given.

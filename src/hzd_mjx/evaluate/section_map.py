@@ -1,0 +1,454 @@
+"""The gait's stride map on the full state: coordinates on the constraint manifold, Newton shooting, Floquet.
+
+The state at a Poincare section (the start of a right-stance step: the controller's steps are time-triggered,
+so one stride is 2 step times of control ticks) is the whole of what the next stride depends on: every qpos
+coordinate but the neutral ones (plane position x, y and yaw: a shifted or turned gait is the same gait),
+every qvel, and the controller's continuous memory (`MEMORY_FIELDS`: the carried step-end posture, the step
+velocity sums and averages, the foot-placement offsets).
+
+Perturbations respect the closed chains and the contacts: `SectionChart` perturbs along an orthonormal basis
+of the tangent space of the constraint manifold at the section state and projects the perturbed
+configuration back onto the manifold by Gauss-Newton steps. The manifold's constraints, taken at the section
+state x*:
+    - every equality constraint of the model (Cassie's four-bar and heel-spring loops) keeps its value
+      (MuJoCo's equality constraints are soft: the cycle's small violation is kept, not removed);
+    - every contact point that carries a normal force keeps its normal distance (no further penetration, no
+      lift-off), and its contact velocity is zero (no slip): the rigid-contact reading of MuJoCo's soft
+      contact, which is what a stance foot on the floor is;
+    - the neutral directions are left out: x and y translation, rotation about the world vertical, and the
+      spin of a ball-jointed rod about its own axis (Cassie's Achilles rods: no constraint holds it and it
+      moves no other body; it would show as a multiplier just below 1 that says nothing about the gait).
+Velocities are perturbed in the null space of the velocity constraints (equality rows and the three rows of
+each force-carrying contact point). Memory coordinates are perturbed one by one. A coordinate that the next
+step start overwrites gives a zero column (a multiplier 0), which is what it is.
+
+Why this and not perturbing qpos entries: a perturbed Cassie knee that leaves its heel-spring loop open, or a
+stance foot pushed into the floor, starts the stride with a large constraint force impulse that the real gait
+never sees; the Jacobian would then mix the gait's dynamics with MuJoCo's constraint stabilisation.
+
+The image of a stride is read back in the same chart: its plane position and yaw are aligned with x*'s
+(rotating its world-frame velocity with it), its configuration difference from x* (`mj_differentiatePos`) and
+velocity difference are projected orthogonally onto the tangent basis, and its memory difference taken.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+
+from hzd_mjx.backends import native_kernel as kernel
+
+# The controller's continuous memory at a section (native_kernel's float state): name -> (offset, size).
+MEMORY_FIELDS: dict[str, tuple[int, int]] = {
+    "step_start_q": (kernel.F_START_Q, 10), "step_mirror_q": (kernel.F_MIRROR_Q, 10),
+    "velocity_sum": (kernel.F_VSUM, 2), "error_sum": (kernel.F_ESUM, 2), "avg_velocity": (kernel.F_AVG_V, 2),
+    "avg_error": (kernel.F_AVG_E, 2), "avg_velocity_prev": (kernel.F_AVG_V_PREV, 2),
+    "mid_velocity": (kernel.F_MID_V, 2), "mid_velocity_prev": (kernel.F_MID_V_PREV, 2),
+    "foot_offset": (kernel.F_FOOT_OFFSET, 2),
+}
+MIN_CONTACT_FORCE_N = 1.0  # a contact point carrying less normal force is not a constraint of the section
+
+
+def memory_index() -> np.ndarray:
+    """(km,) the float-state indices of MEMORY_FIELDS, in order."""
+    return np.concatenate([np.arange(offset, offset + size) for offset, size in MEMORY_FIELDS.values()])
+
+
+def _yaw(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _null_space(rows: np.ndarray, dim: int, rtol: float = 1e-9) -> np.ndarray:
+    """(dim, k) an orthonormal basis of {d : rows @ d = 0}."""
+    if rows.size == 0:
+        return np.eye(dim)
+    _, sigma, vt = np.linalg.svd(rows)
+    rank = int(np.sum(sigma > rtol * max(sigma[0], 1e-300)))
+    return vt[rank:].T.copy()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Contact:
+    bodies: tuple[int, int]
+    local: tuple[np.ndarray, np.ndarray]  # the contact point in each body's frame at x*
+    normal: np.ndarray  # (3,) world frame, from geom 1 to geom 2
+    distance: float  # normal distance between the two body-fixed points at x* (0 by construction)
+
+
+class SectionChart:
+    """Coordinates z (k,) = [tangent position (kq), velocity (kv), memory (km)] of section states near x*.
+
+    state(z) -> (qpos, qvel, fs) on the constraint manifold; coordinates(qpos, qvel, fs) -> z; z = 0 is x*.
+    Position coordinates are m / rad along orthonormal tangent directions, velocity coordinates m/s / rad/s,
+    memory coordinates in the kernel's units (rad, m/s; the step's velocity sums divided by its number of
+    samples at x*, so that they are the mean velocity they add up to).
+    """
+
+    def __init__(self, model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, fs: np.ndarray,
+                 memory: np.ndarray | None = None, min_contact_force_N: float = MIN_CONTACT_FORCE_N):
+        self.model = model
+        self.qpos0, self.qvel0, self.fs0 = (np.array(a, float) for a in (qpos, qvel, fs))
+        self.memory = memory_index() if memory is None else np.asarray(memory, int)
+        # The step's velocity sums are charted as the mean velocity they add up to (m/s): / the samples at x*.
+        sums = [kernel.F_VSUM, kernel.F_VSUM + 1, kernel.F_ESUM, kernel.F_ESUM + 1]
+        samples = self.fs0[kernel.F_NSAMPLES] if self.fs0.size > kernel.F_NSAMPLES else 1.0
+        self.memory_scale = np.where(np.isin(self.memory, sums), 1.0 / max(samples, 1.0), 1.0)
+        if model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError("section chart: the model's first joint must be the floating base (a free joint)")
+        self.data = mujoco.MjData(model)
+        self._set(self.qpos0, self.qvel0)
+        self.contacts = self._force_contacts(min_contact_force_N)
+        self.eq_pos0 = self._equality()[1]
+        eq_rows = self._equality()[0]
+        point_rows = [self._point_jacobian(c) for c in self.contacts]
+        normal_rows = [c.normal @ rows for c, rows in zip(self.contacts, point_rows)]
+        self.spins = self._spin_rows()
+        position_rows = np.vstack([eq_rows, *[r[None] for r in normal_rows], self._neutral_rows()])
+        velocity_rows = np.vstack([eq_rows, *point_rows, self.spins])
+        self.position_basis = _null_space(position_rows, model.nv)
+        self.velocity_basis = _null_space(velocity_rows, model.nv)
+
+    # -- the manifold ------------------------------------------------------------------------------
+    def _set(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = 0.0 if qvel is None else qvel
+        mujoco.mj_forward(self.model, self.data)
+
+    def _force_contacts(self, min_force: float) -> list[_Contact]:
+        contacts, wrench = [], np.zeros(6)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            if contact.efc_address < 0:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, wrench)
+            if wrench[0] < min_force:
+                continue
+            bodies = (int(self.model.geom_bodyid[contact.geom1]), int(self.model.geom_bodyid[contact.geom2]))
+            local = tuple(self.data.xmat[b].reshape(3, 3).T @ (contact.pos - self.data.xpos[b]) for b in bodies)
+            contacts.append(_Contact(bodies, local, np.array(contact.frame[:3]), 0.0))
+        return contacts
+
+    def _point(self, body: int, local: np.ndarray) -> np.ndarray:
+        return self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ local
+
+    def _point_jacobian(self, contact: _Contact) -> np.ndarray:
+        """(3, nv) d(point on body 2 - point on body 1)/dq at the current state (the world body's is 0)."""
+        rows = []
+        for body, local in zip(contact.bodies, contact.local):
+            jac = np.zeros((3, self.model.nv))
+            if body != 0:
+                mujoco.mj_jac(self.model, self.data, jac, None, self._point(body, local), body)
+            rows.append(jac)
+        return rows[1] - rows[0]
+
+    def _contact_distances(self) -> np.ndarray:
+        return np.array([c.normal @ (self._point(c.bodies[1], c.local[1]) - self._point(c.bodies[0], c.local[0]))
+                         for c in self.contacts])
+
+    def _equality(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows (ne, nv), positions (ne,)) of the equality constraint rows at the current state."""
+        rows = np.flatnonzero(self.data.efc_type[:self.data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        if mujoco.mj_isSparse(self.model):
+            dense = np.zeros((self.data.nefc, self.model.nv))
+            mujoco.mju_sparse2dense(dense, self.data.efc_J, self.data.efc_J_rownnz, self.data.efc_J_rowadr,
+                                    self.data.efc_J_colind)
+        else:
+            dense = self.data.efc_J[:self.data.nefc * self.model.nv].reshape(self.data.nefc, self.model.nv)
+        return dense[rows].copy(), self.data.efc_pos[rows].copy()
+
+    def _neutral_rows(self) -> np.ndarray:
+        """(3, nv): x and y translation, and rotation about the world vertical (the free joint's angular dofs
+        are in the body frame: world z there is the third row of the body's rotation)."""
+        rows = np.zeros((3, self.model.nv))
+        rows[0, 0] = rows[1, 1] = 1.0
+        rotation = np.zeros(9)
+        mujoco.mju_quat2Mat(rotation, self.qpos0[3:7])
+        rows[2, 3:6] = rotation.reshape(3, 3)[2]
+        return np.vstack([rows, self._spin_rows()])
+
+    def _spin_rows(self) -> np.ndarray:
+        """(ns, nv): the spin of each ball-jointed rod about its own axis (the line from the ball's centre to
+        the anchor of a connect constraint on the rod: Cassie's Achilles rods). No constraint holds it and it
+        moves no other body: a neutral direction of the model, like yaw, left out of the chart."""
+        rows = []
+        for eq in range(self.model.neq):
+            if self.model.eq_type[eq] != mujoco.mjtEq.mjEQ_CONNECT or self.model.eq_objtype[eq] != mujoco.mjtObj.mjOBJ_BODY:
+                continue
+            for body, anchor in ((self.model.eq_obj1id[eq], self.model.eq_data[eq, :3]),
+                                 (self.model.eq_obj2id[eq], self.model.eq_data[eq, 3:6])):
+                for joint in range(self.model.body_jntadr[body], self.model.body_jntadr[body] + self.model.body_jntnum[body]):
+                    if self.model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_BALL:
+                        continue
+                    axis = np.asarray(anchor, float) - self.model.jnt_pos[joint]
+                    if np.linalg.norm(axis) < 1e-9:
+                        continue
+                    row = np.zeros(self.model.nv)
+                    row[self.model.jnt_dofadr[joint]:self.model.jnt_dofadr[joint] + 3] = axis / np.linalg.norm(axis)
+                    rows.append(row)  # a ball joint's angular dofs are in its body's frame, as the anchor is
+        return np.array(rows).reshape(-1, self.model.nv)
+
+    def _constraint_residual(self) -> tuple[np.ndarray, np.ndarray]:
+        rows, positions = self._equality()
+        point_rows = [c.normal @ self._point_jacobian(c) for c in self.contacts]
+        neutral = self._neutral_rows()
+        jac = np.vstack([rows, *[r[None] for r in point_rows], neutral])
+        residual = np.concatenate([positions - self.eq_pos0, self._contact_distances(), np.zeros(len(neutral))])
+        return jac, residual
+
+    def project(self, qpos: np.ndarray, tol: float = 1e-12, max_iters: int = 8) -> tuple[np.ndarray, float]:
+        """qpos moved onto the constraint manifold through x* by Gauss-Newton (minimum-norm tangent steps,
+        neutral directions held): (qpos, the largest remaining constraint residual)."""
+        qpos = np.array(qpos, float)
+        self._set(qpos)
+        jac, residual = self._constraint_residual()
+        for _ in range(max_iters):
+            if np.max(np.abs(residual), initial=0.0) < tol:
+                break
+            step = -np.linalg.lstsq(jac, residual, rcond=None)[0]
+            mujoco.mj_integratePos(self.model, qpos, step, 1.0)
+            self._set(qpos)
+            jac, residual = self._constraint_residual()
+        return qpos, float(np.max(np.abs(residual), initial=0.0))
+
+    # -- the chart ---------------------------------------------------------------------------------
+    @property
+    def sizes(self) -> tuple[int, int, int]:
+        return self.position_basis.shape[1], self.velocity_basis.shape[1], self.memory.size
+
+    @property
+    def dimension(self) -> int:
+        return sum(self.sizes)
+
+    def labels(self) -> list[str]:
+        kq, kv, _ = self.sizes
+        names = [f"position_{i}" for i in range(kq)] + [f"velocity_{i}" for i in range(kv)]
+        for name, (_, size) in MEMORY_FIELDS.items():
+            names += [f"{name}[{i}]" for i in range(size)]
+        return names if self.memory.size == memory_index().size else names[:kq + kv] + [
+            f"fs[{i}]" for i in self.memory]
+
+    def state(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The section state at chart coordinates z (k,): (qpos (nq,), qvel (nv,), fs (F_SIZE,))."""
+        kq, kv, _ = self.sizes
+        z = np.asarray(z, float)
+        qpos = self.qpos0.copy()
+        mujoco.mj_integratePos(self.model, qpos, self.position_basis @ z[:kq], 1.0)
+        qpos, _ = self.project(qpos)
+        qvel = self.qvel0 + self.velocity_basis @ z[kq:kq + kv]
+        fs = self.fs0.copy()
+        fs[self.memory] += z[kq + kv:] / self.memory_scale
+        return qpos, qvel, fs
+
+    def coordinates(self, qpos: np.ndarray, qvel: np.ndarray, fs: np.ndarray) -> np.ndarray:
+        """Chart coordinates (k,) of a section state, after aligning its plane position and yaw with x*'s."""
+        qpos, qvel = np.array(qpos, float), np.array(qvel, float)
+        turn = _yaw(self.qpos0[3:7]) - _yaw(qpos[3:7])
+        c, s = np.cos(turn), np.sin(turn)
+        rotated = np.zeros(4)
+        mujoco.mju_mulQuat(rotated, np.array([np.cos(turn / 2), 0.0, 0.0, np.sin(turn / 2)]), qpos[3:7])
+        qpos[:2], qpos[3:7] = self.qpos0[:2], rotated
+        qvel[:2] = c * qvel[0] - s * qvel[1], s * qvel[0] + c * qvel[1]
+        difference = np.zeros(self.model.nv)
+        mujoco.mj_differentiatePos(self.model, difference, 1.0, self.qpos0, qpos)
+        return np.concatenate([self.position_basis.T @ difference, self.velocity_basis.T @ (qvel - self.qvel0),
+                               (np.asarray(fs, float)[self.memory] - self.fs0[self.memory]) * self.memory_scale])
+
+
+# ---------------------------------------------------------------------------------------------
+# Newton shooting and the step-size check on any batched map.
+
+BatchedMap = Callable[[np.ndarray], np.ndarray]  # (m, k) -> (m, k)
+
+
+STENCIL = (0.5, 1.0, 2.0)  # multiples of a coordinate's step at which it is perturbed, both signs
+
+
+def batched_jacobian(return_map: BatchedMap, z: np.ndarray, steps: np.ndarray,
+                     stencil: tuple[float, ...] = STENCIL) -> tuple[np.ndarray, np.ndarray]:
+    """(DP (k, k), P(z) (k,)): column i is the least-squares slope through the central differences
+    (P(z + s h_i e_i) - P(z - s h_i e_i)) / 2 for s in `stencil` (h: `steps`, one per coordinate); with
+    stencil (1,) plain central differences. All 2 k len(stencil) + 1 points go to the map in one call.
+
+    Several step multiples, not one: a time-stepped contact simulation's stride map is smooth only in
+    pieces (a touchdown moves by whole physics steps), and the slope through several points averages
+    those jumps where one difference would carry a whole jump."""
+    z = np.asarray(z, float)
+    h = np.broadcast_to(np.asarray(steps, float), z.shape)
+    k, scales = z.size, np.asarray(stencil, float)
+    offsets = np.concatenate([s * np.diag(h) for s in scales])  # (len(stencil) k, k)
+    images = np.asarray(return_map(np.concatenate([z[None], z + offsets, z - offsets])), float)
+    if images.shape != (1 + 2 * len(offsets), k) or not np.all(np.isfinite(images)):
+        raise ValueError("return map: a non-finite or misshapen image (did a perturbed stride fall?)")
+    plus = images[1:1 + len(offsets)].reshape(len(scales), k, k)
+    minus = images[1 + len(offsets):].reshape(len(scales), k, k)
+    half_differences = (plus - minus) / 2.0  # (len(stencil), column i, output)
+    slopes = np.tensordot(scales, half_differences, axes=1) / (np.sum(scales ** 2) * h[:, None])
+    return slopes.T, images[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class ShootingResult:
+    z: np.ndarray  # (k,) the fixed point found, chart coordinates
+    residual: float  # |P(z) - z|, infinity norm
+    history: tuple[float, ...]  # the residual before each Newton step and after the last
+    jacobian: np.ndarray  # (k, k) DP at z (step `steps`)
+    converged: bool  # residual <= tol
+
+
+def newton_fixed_point(return_map: BatchedMap, z0: np.ndarray, steps: np.ndarray, tol: float = 1e-6,
+                       max_iters: int = 3) -> ShootingResult:
+    """Newton shooting for P(z) = z: z <- z - (DP(z) - I)^-1 (P(z) - z), DP by central differences. Stops at
+    residual <= tol, after max_iters steps, or when a step does not lower the residual (the map's rounding
+    floor); returns the best point with its Jacobian."""
+    z = np.asarray(z0, float).copy()
+    jac, image = batched_jacobian(return_map, z, steps)
+    residual = float(np.max(np.abs(image - z)))
+    best = (z, residual, jac)
+    history = [residual]
+    for _ in range(max_iters):
+        if residual <= tol:
+            break
+        step = np.linalg.lstsq(jac - np.eye(z.size), -(image - z), rcond=None)[0]
+        z = z + step
+        jac, image = batched_jacobian(return_map, z, steps)
+        residual = float(np.max(np.abs(image - z)))
+        history.append(residual)
+        if residual >= best[1]:
+            break
+        best = (z, residual, jac)
+    z, residual, jac = best
+    return ShootingResult(z, residual, tuple(history), jac, residual <= tol)
+
+
+def sorted_eigen(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eigenvalues (k,), eigenvectors (k, k) as columns), by decreasing magnitude."""
+    values, vectors = np.linalg.eig(matrix)
+    order = np.argsort(-np.abs(values), kind="stable")
+    return values[order], vectors[:, order]
+
+
+def step_check(return_map: BatchedMap, z: np.ndarray, steps: np.ndarray, jacobian_at_steps: np.ndarray,
+               factors: tuple[float, ...] = (1 / 3, 3.0), num_compared: int = 6, keep: np.ndarray | None = None) -> dict:
+    """The leading multipliers at steps * factor against those at `steps`: {'factors', 'max_abs' per step
+    (steps first), 'max_abs_spread' (the largest |max_abs - max_abs at steps|), 'leading' [[re, im], ...]
+    per step, 'max_difference'} (the largest distance between matched leading multipliers, each of the
+    reference's num_compared largest matched to the nearest)."""
+    keep = np.arange(len(z)) if keep is None else np.asarray(keep)
+    reference = sorted_eigen(jacobian_at_steps[np.ix_(keep, keep)])[0]
+    lead = reference[:num_compared]
+    rows, worst = [reference], 0.0
+    for factor in factors:
+        values = sorted_eigen(batched_jacobian(return_map, z, np.asarray(steps) * factor)[0][np.ix_(keep, keep)])[0]
+        rows.append(values)
+        worst = max(worst, max(float(np.min(np.abs(values - v))) for v in lead))
+    largest = [float(np.abs(v).max()) for v in rows]
+    return {"factors": [1.0, *factors], "max_abs": largest, "max_abs_spread": max(abs(x - largest[0]) for x in largest),
+            "leading": [[[float(x.real), float(x.imag)] for x in v[:num_compared]] for v in rows],
+            "max_difference": worst}
+
+
+# ---------------------------------------------------------------------------------------------
+# The gait's analysis.
+
+RESIDUAL_TOL = 1e-2  # |P(z*) - z*| (infinity norm, chart units) above which no multipliers are reported
+STEP_TOL = 0.02  # the largest |multiplier| at eps / 3 and 3 eps within this of that at eps: converged in the step
+SECTION_PHASE = 0.3  # tau of the right-stance step at the section: mid single support, away from touchdowns
+VELOCITY_STEP_SCALE = 10.0  # velocity coordinates' steps: eps x this (m/s, rad/s against m, rad)
+
+
+def dof_labels(model: mujoco.MjModel) -> list[str]:
+    """(nv,) a name per degree of freedom: the free joint's as base_x, _y, _z, _rx, _ry, _rz (body frame)."""
+    labels = []
+    for dof in range(model.nv):
+        joint = int(model.dof_jntid[dof])
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint) or f"joint{joint}"
+        if model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_FREE:
+            name = f"base_{('x', 'y', 'z', 'rx', 'ry', 'rz')[dof - model.jnt_dofadr[joint]]}"
+        labels.append(name)
+    return labels
+
+
+def describe_mode(chart: SectionChart, vector: np.ndarray, count: int = 5) -> list[dict]:
+    """The `count` largest components of a chart vector (an eigenvector), in the model's own coordinates:
+    'q:<dof>' configuration, 'v:<dof>' velocity, 'memory:<field>[i]', each with its share of the norm."""
+    kq, kv, _ = chart.sizes
+    vector = np.asarray(vector)
+    parts = np.concatenate([np.abs(chart.position_basis @ vector[:kq]), np.abs(chart.velocity_basis @ vector[kq:kq + kv]),
+                            np.abs(vector[kq + kv:])])
+    dofs = dof_labels(chart.model)
+    names = [f"q:{d}" for d in dofs] + [f"v:{d}" for d in dofs] + [f"memory:{n}" for n in chart.labels()[kq + kv:]]
+    total = float(np.linalg.norm(parts)) or 1.0
+    order = np.argsort(-parts, kind="stable")[:count]
+    return [{"coordinate": names[i], "share": round(float(parts[i] / total), 4)} for i in order]
+
+
+def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, chart: SectionChart, start,
+              period_ticks: int, num_threads: int = 0) -> BatchedMap:
+    """The stride map in `chart`'s coordinates as a batched function (m, k) -> (m, k): one numba batch of m
+    simulations, each one stride from its section state. Raises RuntimeError if a perturbed stride falls."""
+    from hzd_mjx.evaluate import runner
+
+    def return_map(points: np.ndarray) -> np.ndarray:
+        states = [chart.state(z) for z in np.atleast_2d(points)]
+        rows = start.rows(np.zeros(len(states), int))
+        rows = dataclasses.replace(rows, qpos=np.stack([s[0] for s in states]), qvel=np.stack([s[1] for s in states]),
+                                   fs=np.stack([s[2] for s in states]))
+        run = runner.run_from(theta, config, model, speed, rows, period_ticks, num_threads)
+        if not np.all(run.end.ist[:, kernel.I_ALIVE] != 0) or np.any(run.result.diverged):
+            raise RuntimeError(f"return map: a perturbed stride fell at {speed} m/s")
+        return np.stack([chart.coordinates(q, v, f) for q, v, f in zip(run.end.qpos, run.end.qvel, run.end.fs)])
+
+    return return_map
+
+
+def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None, speed: float = 0.5,
+                 eps: float = 2e-3, settle_s: float = 10.0, phase: float = SECTION_PHASE, tol: float = RESIDUAL_TOL, step_tol: float = STEP_TOL,
+                 num_threads: int = 0, check_steps: bool = True) -> dict:
+    """Floquet multipliers of the full-state stride map at `speed` m/s (config: an evaluation config).
+
+    Walks to a section (`runner.walk_to_section`), builds the chart there, finds the fixed point by Newton
+    shooting (`newton_fixed_point`, steps eps for positions and memory, eps x VELOCITY_STEP_SCALE for
+    velocities), and (check_steps) checks the multipliers at eps / 3 and 3 eps (`step_check`). Returns a JSON-ready dict:
+    speed, dimension (kq, kv, km), residual, residual_history, converged; with a converged fixed point also
+    multipliers ([[re, im], ...] by decreasing magnitude), max_abs, stable, step_check, step_converged, and
+    the dominant mode's largest components (`describe_mode`); otherwise `refused` saying why.
+    """
+    from hzd_mjx.evaluate import runner
+
+    if model is None:
+        from hzd_mjx.backends import common
+
+        model = common.make_training_model(config)
+    start, period_ticks = runner.walk_to_section(theta, config, model, speed, settle_s, num_threads, phase)
+    chart = SectionChart(model, start.qpos[0], start.qvel[0], start.fs[0])
+    kq, kv, km = chart.sizes
+    steps = np.concatenate([np.full(kq, eps), np.full(kv, eps * VELOCITY_STEP_SCALE), np.full(km, eps)])
+    return_map = chart_map(theta, config, model, speed, chart, start, period_ticks, num_threads)
+    shot = newton_fixed_point(return_map, np.zeros(chart.dimension), steps, tol)
+    out = {"speed": speed, "eps": eps, "dimension": [kq, kv, km], "num_contacts": len(chart.contacts),
+           "residual": shot.residual, "residual_history": list(shot.history), "residual_tol": tol,
+           "converged": shot.converged}
+    if not shot.converged:
+        out["refused"] = f"no fixed point: residual {shot.residual:.3g} > {tol:g} after Newton shooting"
+        return out
+    # Memory the controller never changes on this gait (a row of DP that is the unit row: e.g. the carried
+    # posture of joints no offset or leak acts on) is a constant of the controller, not state: each such
+    # coordinate is an exact multiplier 1 of a block-triangular DP. They are named and left out.
+    k = chart.dimension
+    constant = [i for i in range(kq + kv, k) if np.max(np.abs(shot.jacobian[i] - np.eye(k)[i])) < 1e-9]
+    keep = np.array([i for i in range(k) if i not in constant])
+    values, vectors = sorted_eigen(shot.jacobian[np.ix_(keep, keep)])
+    full_vectors = np.zeros((k, len(keep)), complex)
+    full_vectors[keep] = vectors
+    check = step_check(return_map, shot.z, steps, shot.jacobian, keep=keep) if check_steps else None
+    out.update(multipliers=[[float(v.real), float(v.imag)] for v in values], max_abs=float(np.abs(values[0])),
+               stable=bool(np.abs(values[0]) < 1.0))
+    if check is not None:
+        out.update(step_check=check, step_converged=bool(check["max_abs_spread"] <= step_tol), step_tol=step_tol)
+    out.update(constant_memory=[chart.labels()[i] for i in constant],
+               dominant_mode=describe_mode(chart, full_vectors[:, 0]))
+    return out
