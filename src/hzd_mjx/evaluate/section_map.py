@@ -407,10 +407,11 @@ def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, ch
 
 def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None, speed: float = 0.5,
                  eps: float = 2e-3, settle_s: float = 10.0, phase: float = SECTION_PHASE, tol: float = RESIDUAL_TOL, step_tol: float = STEP_TOL,
-                 num_threads: int = 0, check_steps: bool = True) -> dict:
+                 num_threads: int = 0, check_steps: bool = True, settle_strides: int = 40) -> dict:
     """Floquet multipliers of the full-state stride map at `speed` m/s (config: an evaluation config).
 
-    Walks to a section (`runner.walk_to_section`), builds the chart there, finds the fixed point by Newton
+    Walks to a section (`runner.walk_to_section`), then on stride by stride (at most settle_strides) until a
+    stride moves the state by at most tol, builds the chart there, finds the fixed point by Newton
     shooting (`newton_fixed_point`, steps eps for positions and memory, eps x VELOCITY_STEP_SCALE for
     velocities), and (check_steps) checks the multipliers at eps / 3 and 3 eps (`step_check`). Returns a JSON-ready dict:
     speed, dimension (kq, kv, km), residual, residual_history, converged; with a converged fixed point also
@@ -424,12 +425,22 @@ def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None,
 
         model = common.make_training_model(config)
     start, period_ticks = runner.walk_to_section(theta, config, model, speed, settle_s, num_threads, phase)
-    chart = SectionChart(model, start.qpos[0], start.qvel[0], start.fs[0])
+    # Then stride by stride (up to settle_strides more) until one stride moves the state by at most tol: a
+    # slowly settling gait (a multiplier near 1) is still far from its cycle after settle_s.
+    for settled in range(settle_strides + 1):
+        chart = SectionChart(model, start.qpos[0], start.qvel[0], start.fs[0])
+        if settled == settle_strides:
+            break
+        after = runner.run_from(theta, config, model, speed, start, period_ticks, num_threads).end
+        if np.max(np.abs(chart.coordinates(after.qpos[0], after.qvel[0], after.fs[0]))) <= tol:
+            break
+        start = after
     kq, kv, km = chart.sizes
     steps = np.concatenate([np.full(kq, eps), np.full(kv, eps * VELOCITY_STEP_SCALE), np.full(km, eps)])
     return_map = chart_map(theta, config, model, speed, chart, start, period_ticks, num_threads)
     shot = newton_fixed_point(return_map, np.zeros(chart.dimension), steps, tol)
     out = {"speed": speed, "eps": eps, "dimension": [kq, kv, km], "num_contacts": len(chart.contacts),
+           "settle_strides": settled,
            "residual": shot.residual, "residual_history": list(shot.history), "residual_tol": tol,
            "converged": shot.converged}
     if not shot.converged:
