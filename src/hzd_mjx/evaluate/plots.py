@@ -126,22 +126,12 @@ def plot_push_search(results: dict[str, dict], path: str | pathlib.Path) -> path
 
 def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Path:
     """Floquet multipliers in the complex plane with the unit circle."""
-    figure, axes = _figure(1, 1, 4.5, 4.5)
-    ax = axes[0, 0]
-    angle = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(np.cos(angle), np.sin(angle), "k-", lw=0.8)
-    ax.plot(result.multipliers.real, result.multipliers.imag, "o", color="tab:blue", ms=4)
-    ax.set_aspect("equal")
-    ax.set_xlabel("Re")
-    ax.set_ylabel("Im")
-    ax.set_title(f"Floquet multipliers, max |lambda| = {result.max_abs:.3f}")
-    ax.grid(alpha=0.3)
-    return _save(figure, path)
+    return plot_multipliers({None: [[z.real, z.imag] for z in result.multipliers]}, path)
 
 
 def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> pathlib.Path:
-    """Floquet multipliers ([[re, im], ...] per label, e.g. per speed in m/s) in the complex plane with the
-    unit circle."""
+    """Floquet multipliers ([[re, im], ...] per label: a speed in m/s, or None for one unlabelled set) in the
+    complex plane with the unit circle."""
     figure, axes = _figure(1, 1, 4.8, 4.8)
     ax = axes[0, 0]
     angle = np.linspace(0, 2 * np.pi, 200)
@@ -151,13 +141,13 @@ def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> 
         values = np.asarray(values, float).reshape(-1, 2)
         if values.size:
             largest = max(largest, float(np.hypot(values[:, 0], values[:, 1]).max()))
-        ax.plot(values[:, 0], values[:, 1], marker, ms=4, fillstyle="none", label=f"{label} m/s")
+        ax.plot(values[:, 0], values[:, 1], marker, ms=4, fillstyle="none", label=None if label is None else f"{label} m/s")
     ax.set_aspect("equal")
     ax.set_xlabel("Re")
     ax.set_ylabel("Im")
     ax.set_title(f"Floquet multipliers, max |lambda| = {largest:.3f}")
     ax.grid(alpha=0.3)
-    if multipliers:
+    if any(label is not None for label in multipliers):
         ax.legend(loc="lower left", fontsize=8)
     return _save(figure, path)
 

@@ -75,8 +75,7 @@ def _null_space(rows: np.ndarray, dim: int, rtol: float = 1e-9) -> np.ndarray:
 class _Contact:
     bodies: tuple[int, int]
     local: tuple[np.ndarray, np.ndarray]  # the contact point in each body's frame at x*
-    normal: np.ndarray  # (3,) world frame, from geom 1 to geom 2
-    distance: float  # normal distance between the two body-fixed points at x* (0 by construction)
+    normal: np.ndarray  # (3,) world frame, from geom 1 to geom 2 (the points' normal distance is 0 at x*)
 
 
 class SectionChart:
@@ -102,13 +101,12 @@ class SectionChart:
         self.data = mujoco.MjData(model)
         self._set(self.qpos0, self.qvel0)
         self.contacts = self._force_contacts(min_contact_force_N)
-        self.eq_pos0 = self._equality()[1]
-        eq_rows = self._equality()[0]
+        eq_rows, self.eq_pos0 = self._equality()
         point_rows = [self._point_jacobian(c) for c in self.contacts]
         normal_rows = [c.normal @ rows for c, rows in zip(self.contacts, point_rows)]
-        self.spins = self._spin_rows()
-        position_rows = np.vstack([eq_rows, *[r[None] for r in normal_rows], self._neutral_rows()])
-        velocity_rows = np.vstack([eq_rows, *point_rows, self.spins])
+        self.neutral = self._neutral_rows()  # depends on x* only: held fixed by every projection step
+        position_rows = np.vstack([eq_rows, *[r[None] for r in normal_rows], self.neutral])
+        velocity_rows = np.vstack([eq_rows, *point_rows, self._spin_rows()])
         self.position_basis = _null_space(position_rows, model.nv)
         self.velocity_basis = _null_space(velocity_rows, model.nv)
 
@@ -129,7 +127,7 @@ class SectionChart:
                 continue
             bodies = (int(self.model.geom_bodyid[contact.geom1]), int(self.model.geom_bodyid[contact.geom2]))
             local = tuple(self.data.xmat[b].reshape(3, 3).T @ (contact.pos - self.data.xpos[b]) for b in bodies)
-            contacts.append(_Contact(bodies, local, np.array(contact.frame[:3]), 0.0))
+            contacts.append(_Contact(bodies, local, np.array(contact.frame[:3])))
         return contacts
 
     def _point(self, body: int, local: np.ndarray) -> np.ndarray:
@@ -194,9 +192,8 @@ class SectionChart:
     def _constraint_residual(self) -> tuple[np.ndarray, np.ndarray]:
         rows, positions = self._equality()
         point_rows = [c.normal @ self._point_jacobian(c) for c in self.contacts]
-        neutral = self._neutral_rows()
-        jac = np.vstack([rows, *[r[None] for r in point_rows], neutral])
-        residual = np.concatenate([positions - self.eq_pos0, self._contact_distances(), np.zeros(len(neutral))])
+        jac = np.vstack([rows, *[r[None] for r in point_rows], self.neutral])
+        residual = np.concatenate([positions - self.eq_pos0, self._contact_distances(), np.zeros(len(self.neutral))])
         return jac, residual
 
     def project(self, qpos: np.ndarray, tol: float = 1e-12, max_iters: int = 8) -> tuple[np.ndarray, float]:
@@ -225,11 +222,9 @@ class SectionChart:
 
     def labels(self) -> list[str]:
         kq, kv, _ = self.sizes
-        names = [f"position_{i}" for i in range(kq)] + [f"velocity_{i}" for i in range(kv)]
-        for name, (_, size) in MEMORY_FIELDS.items():
-            names += [f"{name}[{i}]" for i in range(size)]
-        return names if self.memory.size == memory_index().size else names[:kq + kv] + [
-            f"fs[{i}]" for i in self.memory]
+        fields = {offset + i: f"{name}[{i}]" for name, (offset, size) in MEMORY_FIELDS.items() for i in range(size)}
+        return ([f"position_{i}" for i in range(kq)] + [f"velocity_{i}" for i in range(kv)]
+                + [fields.get(int(i), f"fs[{i}]") for i in self.memory])
 
     def state(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The section state at chart coordinates z (k,): (qpos (nq,), qvel (nv,), fs (F_SIZE,))."""
