@@ -24,16 +24,17 @@ from hzd_mjx.hzd import symmetry
 
 
 def section_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """(nq + nv - 4,) the state at a section without the neutral coordinates (plane position x, y and yaw):
-    pelvis height, roll, pitch, every other qpos; pelvis velocity in the heading frame, body angular
-    velocity, every other qvel. SI units (m, rad, m/s, rad/s). `section_columns` picks the ones compared."""
+    """(nq + nv - 3,) the state at a section without the neutral coordinates (plane position x, y): pelvis
+    height, roll, pitch, yaw (the policy observes the world yaw, so a turned gait is not the same gait),
+    every other qpos; pelvis velocity in the heading frame, body angular velocity, every other qvel. SI
+    units (m, rad, m/s, rad/s). `section_columns` picks the ones compared."""
     w, x, y, z = qpos[3:7]
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     c, s = np.cos(yaw), np.sin(yaw)
     heading_v = [c * qvel[0] + s * qvel[1], -s * qvel[0] + c * qvel[1], qvel[2]]
-    return np.concatenate([[qpos[2], roll, pitch], qpos[7:], heading_v, qvel[3:]])
+    return np.concatenate([[qpos[2], roll, pitch, yaw], qpos[7:], heading_v, qvel[3:]])
 
 
 def section_columns(model) -> np.ndarray:
@@ -45,8 +46,8 @@ def section_columns(model) -> np.ndarray:
     drop = []
     for joint in np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_BALL):
         q, v = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
-        drop += [3 + (i - 7) for i in range(q, q + 4)] + [3 + (model.nq - 7) + dof for dof in range(v, v + 3)]
-    return np.setdiff1d(np.arange(model.nq + model.nv - 4), drop)
+        drop += [4 + (i - 7) for i in range(q, q + 4)] + [4 + (model.nq - 7) + dof for dof in range(v, v + 3)]
+    return np.setdiff1d(np.arange(model.nq + model.nv - 3), drop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,7 +62,7 @@ class StrideData:
 
 def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed: float = 0.5,
                    force_range_N: tuple[float, float] = (10.0, 20.0), settle_s: float = 6.0, num_strides: int = 14,
-                   seed: int = 0, model=None, num_threads: int = 0) -> StrideData:
+                   seed: int = 0, model=None, num_threads: int = 0, phase: float = 0.0) -> StrideData:
     """Walks at `speed` for settle_s + num_strides strides, num_runs + 1 simulations in one numba batch: one
     unpushed, the others with one 0.1-s horizontal push each (magnitude uniform in force_range_N, direction
     uniform, onset uniform over the stride after settle_s). config: an evaluation config (`eval_config`)."""
@@ -90,6 +91,8 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
     sections = np.flatnonzero((reference_ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
                               & (np.abs(t - reference_ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt)
                               & (t >= settle_s - 1e-9))
+    sections = sections + int(round(phase * config.controller.step_time_s / dt))
+    sections = sections[sections < len(reference_ticks)]
     columns = section_columns(backend.model)
     states = np.full((len(chosen), len(sections), len(columns)), np.nan)
     for b in range(len(chosen)):
@@ -97,6 +100,8 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
             if tick < record.length[b] and record.ticks[b, tick, kernel.R_ALIVE]:
                 row = record.state[b, tick]
                 states[b, k] = section_state(row[:nq], row[nq:])[columns]
+    yaw = int(np.flatnonzero(columns == 3)[0])  # each run's yaw within half a turn of the reference's
+    states[1:, :, yaw] = states[0, :, yaw] + np.angle(np.exp(1j * (states[1:, :, yaw] - states[0, :, yaw])))
     last_push_end = max(p.t + p.duration_s for p in pushes)
     first = int(np.searchsorted(t[sections], last_push_end))
     return StrideData(states[0], states[1:], first, tuple(pushes))
