@@ -5,7 +5,7 @@
 
 Per speed: the full-state finite-difference stride map (`section_map.gait_floquet`, Newton shooting to the
 fixed point) gives the largest |multiplier|; then, for each push seed, 16 simulations with one 10-20 N,
-0.1-s push each (`decay.record_strides`) give the measured decay per stride (`decay.decay_factor`: the
+0.1-s push each once the gait has walked as long as the map did (`decay.record_strides`, `--settle-s`) give the measured decay per stride (`decay.decay_factor`: the
 median over the runs of the log-linear slope of the deviation's norm) and the stride map fitted to the
 same deviations (`decay.fit_stride_map`). Printed per seed, with |measured - largest multiplier|, the
 number issue 25 asks to be within 0.1.
@@ -31,6 +31,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=int, default=5, help="push seeds (16 pushed runs each)")
     parser.add_argument("--runs", type=int, default=16, help="pushed runs per seed")
     parser.add_argument("--strides", type=int, default=14, help="strides recorded after the pushes")
+    parser.add_argument("--settle-s", type=float, default=None,
+                        help="s walked before the pushes (default: where the finite-difference map's fixed point was, as "
+                             "`python -m hzd_mjx.evaluate` does)")
     parser.add_argument("--threads", type=int, default=0, help="numba threads (0: every core)")
     parser.add_argument("--json", metavar="FILE", help="write the rows as JSON")
     args = parser.parse_args(argv)
@@ -63,12 +66,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{speed:g} m/s: largest |multiplier| {largest:.3f} (residual {analysis['residual']:.4f}, "
               f"{fd_s:.0f} s); dominant mode {analysis['dominant_mode'][0]['coordinate']}")
         measured_all = []
+        settle_s = args.settle_s if args.settle_s is not None else (
+            suite.FLOQUET_SETTLE_S + analysis["settle_strides"] * 2 * config.controller.step_time_s)
         for seed in range(args.seeds):
             data = decay.record_strides(theta, config, num_runs=args.runs, speed=speed, num_strides=args.strides,
-                                        seed=seed, model=model, num_threads=args.threads)
+                                        seed=seed, model=model, num_threads=args.threads, settle_s=settle_s)
             fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
             measured_all.append(measured)
-            row = {"speed": speed, "seed": seed, "largest_multiplier": largest, "measured_decay": measured,
+            row = {"speed": speed, "seed": seed, "settle_s": settle_s, "largest_multiplier": largest, "measured_decay": measured,
                    "pushes_fit_max_abs": fit["max_abs"], "difference": abs(measured - largest),
                    "falls": int(np.isnan(data.pushed).any(axis=(1, 2)).sum())}
             rows.append(row)

@@ -1,9 +1,9 @@
 # One command for the shipped policy's lineage (checkpoints/cassie_walk/TRAINING.md) as stages of one run:
 # the `walk` preset's settings plus policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new
-# command every 5 s, then the per-step tracking terms, then the width and lean leaks with sigma 0.02; the
-# paper's gate suite every 10 generations, ending at the first checkpoint that passes it (RUN_DIR/best/).
-# Not yet measured end to end: not the default preset. Stages do not accumulate: each lists what it changes
-# from the settings below.
+# command every 5 s, then the tracking stage: a new command every 3 s, the per-step tracking terms, the width
+# and lean leaks and sigma 0.02, with the paper's gate suite every 4 generations, ending at the first
+# checkpoint that passes it (RUN_DIR/best/). Gates run from the commands stage on (none pass before it).
+# Stages do not accumulate: each lists what it changes from the settings below.
 env:
   physics_dt_s: 0.001
   control_dt_s: 0.002
@@ -29,7 +29,7 @@ train:
   num_generations: 2000
   checkpoint_every: 10
   keep_checkpoints: 50
-  gate_every: 10
+  gate_every: 0               # stages 1-2: no gates (nothing walks the suite yet)
   stop_when: paper_suite
   stages:
     - name: walk-5s           # TRAINING.md stage 1: 1.77 s -> 4.43 s mean episode in 68 generations
@@ -39,14 +39,11 @@ train:
       overrides: {env.episode_steps: 10000}
     - name: commands-15s      # stages 3 (20-s episodes there) and 5: a new command every few seconds
       until: {mean_episode_s: 12.0, for_generations: 3}
-      overrides: {env.episode_steps: 15000, env.command_resample_s: 5.0, reward.vy: 0.3}
-    - name: step-tracking     # stage 4: the per-step tracking terms
-      until: {generation: 250}
-      overrides: {env.episode_steps: 15000, env.command_resample_s: 3.0, reward.vy: 0.3,
-                  reward.step_vx: 0.5, reward.step_vy: 1.0, reward.step_velocity_scale: 20.0}
-    - name: leaks             # stage 6: width and lean leaks, sigma restarts at 0.02
+      overrides: {env.episode_steps: 15000, env.command_resample_s: 5.0, reward.vy: 0.3, train.gate_every: 10}
+    - name: tracking          # stages 4-6 at once: per-step tracking terms, width and lean leaks, sigma 0.02
       overrides: {env.episode_steps: 15000, env.command_resample_s: 3.0, reward.vy: 0.3,
                   reward.step_vx: 0.5, reward.step_vy: 1.0, reward.step_velocity_scale: 20.0,
-                  controller.width_leak: 0.15, controller.lean_leak: 0.15, es.sigma: 0.02, train.checkpoint_every: 2}
+                  controller.width_leak: 0.15, controller.lean_leak: 0.15, es.sigma: 0.02,
+                  train.checkpoint_every: 2, train.gate_every: 4}
 policy:
   mirror_observation: true

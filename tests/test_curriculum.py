@@ -190,6 +190,21 @@ def test_best_survives_pruning_and_stop_when_ends_the_run(tmp_path, capsys):
     assert checkpoint.load_params(run_dir / "best")[2]["generation"] == 4
 
 
+def test_a_stage_sets_its_own_gate_every(tmp_path):
+    """No gates in stage 'quiet' (generations 1-2, gate_every 0), then a gate every generation in 'gated'."""
+    run_dir = tmp_path / "run"
+    stages = ('train.stages=[{name: quiet, until: {generation: 2}, overrides: {train.gate_every: 0}}, '
+              '{name: gated, overrides: {train.gate_every: 1}}]')
+    config = config_lib.load_config("smoke", [*TINY, "train.num_generations=4", stages])
+    assert config.train.gate_every == 0
+    trainer = Trainer(config, run_dir, gate_runner=gates.GateRunner(run_dir, _fake_gate, in_process=True))
+    trainer.run(progress=False)
+    assert [r["generation"] for r in gates.read_gates(run_dir)] == [3, 4]
+    with pytest.raises(config_lib.ConfigError, match="train.stop_when: paper_suite needs gates"):
+        config_lib.load_config("smoke", [*TINY, "train.stop_when=paper_suite",
+                                         'train.stages=[{name: a, until: {generation: 2}}, {name: b}]'])
+
+
 def test_a_gate_process_that_crashes_writes_an_error_line(tmp_path):
     run_dir = tmp_path / "run"
     path = _untrained_checkpoint(run_dir)

@@ -306,7 +306,7 @@ STOP_WHEN = ("never", "paper_suite")
 # Settings a stage may not change: the run's identity (seed, length, stages, warm start, backend) and the
 # parameter vector's shape, which the ES state carried from stage to stage has.
 STAGE_FIXED_KEYS = ("train.stages", "train.seed", "train.num_generations", "train.init_params", "train.backend",
-                    "train.gate_every", "train.stop_when", "policy.hidden_sizes")
+                    "train.stop_when", "policy.hidden_sizes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -364,7 +364,9 @@ class TrainConfig:
     init_params: str = ""  # optional warm start: a checkpoint or run directory of this project
     # The stages of the run, in order (`StageConfig`); empty: one stage, the config as it is.
     stages: tuple[StageConfig, ...] = ()
-    gate_every: int = 0  # > 0: every this many generations (at a checkpoint) the paper's gate suite runs (`gates`)
+    # > 0: every this many generations (at a checkpoint) the paper's gate suite runs (`gates`); a stage may set
+    # its own (e.g. 0 while nothing can pass yet, then every few generations).
+    gate_every: int = 0
     stop_when: str = "never"  # 'paper_suite': the run ends at the first gate that passes
 
     def check(self, prefix: str = "train") -> None:
@@ -377,8 +379,10 @@ class TrainConfig:
         _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
         _check(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
         _check(self.stop_when in STOP_WHEN, f"{prefix}.stop_when", f"expected one of {', '.join(STOP_WHEN)}, got {self.stop_when!r}")
-        _check(self.stop_when == "never" or self.gate_every > 0, f"{prefix}.stop_when",
-               f"{self.stop_when} needs gates: set {prefix}.gate_every > 0")
+        gated = self.gate_every > 0 or any(key == "train.gate_every" and isinstance(value, int) and value > 0
+                                           for stage in self.stages for key, value in stage.overrides)
+        _check(self.stop_when == "never" or gated, f"{prefix}.stop_when",
+               f"{self.stop_when} needs gates: set {prefix}.gate_every > 0 (or in a stage)")
         names = [stage.name for stage in self.stages]
         for i, stage in enumerate(self.stages):
             where = f"{prefix}.stages[{i}] {stage.name!r}"

@@ -272,7 +272,8 @@ class Trainer:
             config_lib.save_config(self.base_config, self.run_dir / CONFIG_FILE)
         writer = _MetricsWriter(self.run_dir) if self.is_writer else None
         runner = None
-        if self.is_writer and cfg.gate_every > 0:
+        gating = any(self.stage_config(i).train.gate_every > 0 for i in range(max(len(self.stages), 1)))
+        if self.is_writer and gating:
             runner = self.gate_runner if self.gate_runner is not None else gates_lib.GateRunner(self.run_dir)
         previous = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         bar = _progress(cfg.num_generations, self.generation, enabled=progress and self.is_writer)
@@ -284,7 +285,8 @@ class Trainer:
                 if writer is not None:
                     writer.write(record)
                 generation = record["generation"]
-                gate_due = runner is not None and generation % cfg.gate_every == 0
+                gate_every = self.config.train.gate_every  # the current stage's
+                gate_due = runner is not None and gate_every > 0 and generation % gate_every == 0
                 path = None
                 if generation % self.config.train.checkpoint_every == 0 or self._stop_requested or gate_due:
                     path = self.save(record)

@@ -243,7 +243,9 @@ def _run_full_state_floquet(context: EvalContext, task: FloquetTask, model) -> d
     summary = {"method": "full_state", "speed": task.speed, "eps": task.eps, "speeds": speeds,
                "floquet_max_abs": main.get("max_abs"), "stable": main.get("stable"),
                "multipliers": main.get("multipliers"), "fixed_point_residual": main.get("residual"),
-               "data_driven": stride_map_check(context, model)}
+               "data_driven": stride_map_check(context, model, settle_s={
+                   key: FLOQUET_SETTLE_S + entry.get("settle_strides", 0) * 2 * context.config.controller.step_time_s
+                   for key, entry in speeds.items()})}
     if context.out_dir is not None:
         summary["figure"] = plots.plot_multipliers(
             {key: entry["multipliers"] for key, entry in speeds.items() if entry.get("multipliers")},
@@ -254,16 +256,22 @@ def _run_full_state_floquet(context: EvalContext, task: FloquetTask, model) -> d
 STRIDE_MAP_SPEEDS = (0.0, 0.5, 1.0)  # m/s, the data-driven stride map's commands
 
 
-def stride_map_check(context: EvalContext, model=None) -> dict:
+FLOQUET_SETTLE_S = 10.0  # s walked before the full-state map's section (`section_map.gait_floquet`'s default)
+
+
+def stride_map_check(context: EvalContext, model=None, settle_s: dict[str, float] | None = None) -> dict:
     """The data-driven cross-check of the Floquet analysis (`decay`): at each of STRIDE_MAP_SPEEDS, 16
     small pushes (10-20 N, 0.1 s) in one numba batch, the least-squares stride map's dominant multipliers and
-    the measured stride-by-stride decay of the pushes' deviation."""
+    the measured stride-by-stride decay of the pushes' deviation. settle_s[f"{speed:g}"]: when the pushes
+    begin (s; default 6): where the gait has settled onto its cycle (a fit while it still settles is not
+    the cycle's map), e.g. as long as the full-state map walked before its fixed point."""
     from hzd_mjx.evaluate import decay
 
     checks = {}
     for speed in STRIDE_MAP_SPEEDS:
         try:
             data = decay.record_strides(context.theta, context.config, speed=speed, model=model,
+                                        settle_s=(settle_s or {}).get(f"{speed:g}", 6.0),
                                         num_threads=context.num_threads)
             fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)
             checks[f"{speed:g}"] = dict(fit, measured_decay_per_stride=measured["factor_per_stride"],
