@@ -1,10 +1,10 @@
 """The gait's stride map measured from data: small pushes, many strides, a least-squares linear fit.
 
-A cross-check of the finite-difference Floquet analysis (`floquet.py`) that needs no perturbed initial
-states (so no projection onto the closed-chain and contact constraints): the robot walks at a constant
-command; a batch of simulations gets one small 0.1-s push each (random direction, magnitude and onset),
-the reference simulation none. At every Poincare section (the start of a right-stance step, every 2 step
-times: the controller's steps are time-triggered) the full physical state (`section_state`) is compared
+A cross-check of the full-state finite-difference Floquet analysis (`section_map.py`) that needs no
+perturbed initial states (so no projection onto the closed-chain and contact constraints): the robot walks
+at a constant command; a batch of simulations gets one small 0.1-s push each (random direction, magnitude
+and onset), the reference simulation none. At every Poincare section (`phase` of a right-stance step, every
+2 step times: the controller's steps are time-triggered) the full physical state (`section_state`) is compared
 with the reference's at the same section. The deviations of stride k and k + 1 over every pushed run give
 the linear stride map in the span of the deviations (dynamic mode decomposition: a truncated SVD keeps the
 directions the pushes excited), whose eigenvalues are the dominant Floquet multipliers. The measured decay
