@@ -190,17 +190,8 @@ train:
       env.episode_steps: 15000
       env.command_resample_s: 5.0
       reward.vy: 0.3
-  - name: step-tracking
-    until:
-      generation: 250
-    overrides:
-      env.episode_steps: 15000
-      env.command_resample_s: 3.0
-      reward.vy: 0.3
-      reward.step_vx: 0.5
-      reward.step_vy: 1.0
-      reward.step_velocity_scale: 20.0
-  - name: leaks
+      train.gate_every: 10
+  - name: tracking
     until: null
     overrides:
       env.episode_steps: 15000
@@ -213,5 +204,6 @@ train:
       controller.lean_leak: 0.15
       es.sigma: 0.02
       train.checkpoint_every: 2
-  gate_every: 10
+      train.gate_every: 4
+  gate_every: 0
   stop_when: paper_suite
