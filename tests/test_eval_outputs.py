@@ -265,7 +265,8 @@ def test_eval_config_drops_a_runs_stages_and_gates():
     """A checkpoint of a staged run carries its stages, whose episode lengths are training's: evaluation at
     other rates must neither check nor keep them (a gate of the recipe preset once failed on that)."""
     trained = config_lib.load_config("recipe")
-    assert trained.train.stages and trained.train.gate_every > 0
+    assert trained.train.stages and trained.train.stop_when == "paper_suite"
+    assert max(config_lib.stage_config(trained, i).train.gate_every for i in range(len(trained.train.stages))) > 0
     evaluated = suite.eval_config(trained)
     assert evaluated.train.stages == () and evaluated.train.gate_every == 0 and evaluated.train.stop_when == "never"
     assert evaluated.env.physics_dt_s == scenarios.PAPER_PHYSICS_DT_S and evaluated.policy == trained.policy
