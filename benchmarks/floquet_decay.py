@@ -5,10 +5,10 @@
 
 Per speed: the full-state finite-difference stride map (`section_map.gait_floquet`, Newton shooting to the
 fixed point) gives the largest |multiplier|; then, for each push seed, 16 simulations with one 10-20 N,
-0.1-s push each once the gait has walked as long as the map did (`decay.record_strides`, `--settle-s`) give the measured decay per stride (`decay.decay_factor`: the
-median over the runs of the log-linear slope of the deviation's norm) and the stride map fitted to the
-same deviations (`decay.fit_stride_map`). Printed per seed, with |measured - largest multiplier|, the
-number issue 25 asks to be within 0.1.
+0.1-s push each once the gait has walked as long as the map did (`decay.record_strides`, `--settle-s`)
+give the measured decay per stride (`decay.decay_factor`: the median over the runs of the log-linear slope
+of the deviation's norm) and the stride map fitted to the same deviations (`decay.fit_stride_map`).
+Printed per seed, with |measured - largest multiplier|, the number issue 25 asks to be within 0.1.
 """
 
 from __future__ import annotations

@@ -51,11 +51,12 @@ import argparse
 import json
 import os
 import pathlib
-import platform
 import sys
 import tempfile
 import time
 from typing import Callable
+
+from hzd_mjx.info import cpu_name
 
 PEERS = ("ours-mjx", "ours-native", "brax-es-mjx", "evosax-openai-es-mjx", "evosax-openai-es-native")
 ROW_KEYS = ("peer", "backend", "device", "seed", "population", "episode_steps", "generations", "samples_per_s",
@@ -118,16 +119,6 @@ def make_config(args: argparse.Namespace, backend: str, seed: int):
     if config.train.stages:
         raise SystemExit("peers.py: presets with train.stages are not supported (one fixed setting per run)")
     return config
-
-
-def cpu_name() -> str:
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def device_name(backend: str) -> str:

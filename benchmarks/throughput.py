@@ -40,11 +40,12 @@ import argparse
 import json
 import os
 import pathlib
-import platform
 import statistics
 import sys
 import time
 from typing import Callable
+
+from hzd_mjx.info import cpu_name
 
 MEASURES = ("raw", "replay", "closed", "generation")
 # The physics-alone loops whose faster one is "raw": MJX's "raw", native's "raw_batch" and "raw_compiled".
@@ -154,16 +155,6 @@ def median_interval(values: list[float], resamples: int = 2000, seed: int = 0) -
 
 def median_cpu_us_per_step(samples: list[tuple[int, float, float]]) -> float:
     return statistics.median(cpu / steps * 1e6 for steps, _, cpu in samples)
-
-
-def cpu_name() -> str:
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def loadavg() -> float | None:

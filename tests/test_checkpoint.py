@@ -135,7 +135,8 @@ def test_damaged_newest_falls_back_with_warning(tmp_path, damage):
 def test_flipped_byte_is_caught_by_the_hashes(tmp_path):
     manager, states = save_generations(tmp_path, [1, 2])
     for item in ("params", "state"):
-        victim = max((f for f in (manager.path(2) / item).rglob("*") if f.is_file() and f.parent.name == "d"), key=lambda f: f.stat().st_size)
+        victim = max((f for f in (manager.path(2) / item).rglob("*") if f.is_file() and f.parent.name == "d"),
+                     key=lambda f: f.stat().st_size)
         data = bytearray(victim.read_bytes())
         data[len(data) // 2] ^= 0xFF
         victim.write_bytes(bytes(data))

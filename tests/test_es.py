@@ -123,7 +123,8 @@ def test_policy_noise_scale_marks_the_final_biases():
 
 
 def test_ask_is_antithetic_and_sigma_lr_decay_to_minimum():
-    strategy, params = make(population_size=6, num_params=4, sigma=0.5, sigma_decay=0.5, sigma_min=0.1, learning_rate=0.2, learning_rate_decay=0.5, learning_rate_min=0.04)
+    strategy, params = make(population_size=6, num_params=4, sigma=0.5, sigma_decay=0.5, sigma_min=0.1, learning_rate=0.2,
+                            learning_rate_decay=0.5, learning_rate_min=0.04)
     state = strategy.init(jnp.arange(4.0), params)
     population, same = strategy.ask(jax.random.key(1), state, params)
     assert same is state
@@ -213,7 +214,8 @@ def test_fused_generation_equals_host_ask_tell_and_split_and_scan():
 
 def test_es_learns_sphere_in_500_dims():
     num_params = 500
-    strategy, params = make(population_size=100, num_params=num_params, sigma=0.05, learning_rate=0.05, learning_rate_decay=0.99, learning_rate_min=0.002, weight_decay=0.0)
+    strategy, params = make(population_size=100, num_params=num_params, sigma=0.05, learning_rate=0.05, learning_rate_decay=0.99,
+                            learning_rate_min=0.002, weight_decay=0.0)
     target = jax.random.uniform(jax.random.key(11), (num_params,), minval=-1.0, maxval=1.0)
     state = strategy.init(jnp.zeros(num_params), params)
     run = es.make_multi_generation_fn(strategy, sphere_evaluate(target), 100)

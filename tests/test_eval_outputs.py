@@ -150,7 +150,8 @@ def test_heading_frame_rotation():
     scenario = scenarios.builtin_scenarios()["speed_vx_+0.5"]
     traj = synthetic_gait(scenario)
     yaw = np.pi / 2  # robot turned to face +y, walking along +y in the world
-    rotated = Trajectory(**{**traj.__dict__, "pelvis_vel": np.column_stack([-traj.pelvis_vel[:, 1], traj.pelvis_vel[:, 0], traj.pelvis_vel[:, 2]]),
+    rotated = Trajectory(**{**traj.__dict__,
+                            "pelvis_vel": np.column_stack([-traj.pelvis_vel[:, 1], traj.pelvis_vel[:, 0], traj.pelvis_vel[:, 2]]),
                             "rpy": np.column_stack([traj.rpy[:, :2], np.full(len(traj), yaw)])})
     np.testing.assert_allclose(metrics.heading_velocity(rotated), traj.pelvis_vel[:, :2], atol=1e-12)
 
@@ -329,7 +330,8 @@ def test_video_writes_an_mp4_of_cassie(tmp_path, monkeypatch):
     done = subprocess.run([sys.executable, "-c", VIDEO_SCRIPT, str(path)], env=_video_env("egl"),
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr
-    count, shape, spread = done.stdout.strip().split(" ", 1)[0], done.stdout[done.stdout.index("("):done.stdout.index(")") + 1], done.stdout.split()[-1]
+    count, shape, spread = (done.stdout.strip().split(" ", 1)[0], done.stdout[done.stdout.index("("):done.stdout.index(")") + 1],
+                            done.stdout.split()[-1])
     assert int(count) == 16  # 500 poses at 1 kHz, every 33rd: 0.5 s at 30 fps (a 16-frame MP4)
     assert shape == "(240, 320, 3)"
     assert float(spread) > 1.0  # not a blank image

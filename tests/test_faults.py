@@ -17,8 +17,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from hzd_mjx import checkpoint
 from hzd_mjx.checkpoint import CheckpointManager
 from hzd_mjx.train import main

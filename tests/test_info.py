@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -29,6 +30,7 @@ def test_json_has_model_and_policy_keys(capsys):
     assert info["policy"] == {"num_inputs": 12, "num_outputs": 45, "num_params": 5069}
     assert info["versions"]["jax"] == "0.9.2" and info["versions"]["mujoco"] == "4.0.1"
     assert info["jax"]["devices"]
+    assert info["machine"]["cores"] == os.cpu_count() and info["machine"]["cpu"]
 
 
 def test_feet_variant_has_two_contact_pairs(capsys):

@@ -49,7 +49,8 @@ def reference_mean() -> np.ndarray:
 
 def run_workers(commands: list[list[str]], device_count: int) -> list[subprocess.CompletedProcess]:
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}", JAX_PLATFORMS="cpu")
-    procs = [subprocess.Popen([sys.executable, __file__, *cmd], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for cmd in commands]
+    procs = [subprocess.Popen([sys.executable, __file__, *cmd], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for cmd in commands]
     results = []
     for proc in procs:
         try:

@@ -65,7 +65,8 @@ def test_step_terms_score_the_last_steps_mean_error():
     cfg = config_lib.RewardConfig(step_velocity_scale=8.0)
     np.testing.assert_allclose(reward.step_terms(cfg, jnp.zeros(2)), np.ones(2))
     np.testing.assert_allclose(reward.step_terms(cfg, jnp.array([0.5, -0.25])), np.exp(-8.0 * np.array([0.25, 0.0625])), rtol=1e-6)
-    assert list(np.asarray(reward.weight_vector(config_lib.RewardConfig(step_vy=0.3), config_lib.RewardConfig.STEP_TERMS))) == pytest.approx([0.0, 0.3])
+    assert list(np.asarray(reward.weight_vector(config_lib.RewardConfig(step_vy=0.3),
+                                                config_lib.RewardConfig.STEP_TERMS))) == pytest.approx([0.0, 0.3])
 
 
 def test_task_tick_adds_the_step_terms_to_the_reward():

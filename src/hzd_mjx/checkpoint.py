@@ -142,7 +142,8 @@ def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = Fals
         if saved != wanted:
             i = next((i for i, (a, b) in enumerate(zip(saved, wanted)) if a != b), min(len(saved), len(wanted)))
             first = f"leaf {i}: saved {saved[i] if i < len(saved) else 'none'}, template {wanted[i] if i < len(wanted) else 'none'}"
-            raise _NotThisState(f"checkpoint: {path}: the template does not match the saved state ({len(saved)} vs {len(wanted)} leaves; {first})")
+            raise _NotThisState(f"checkpoint: {path}: the template does not match the saved state "
+                                f"({len(saved)} vs {len(wanted)} leaves; {first})")
         items["state"] = ocp.args.StandardRestore(template)
     elif raw_state and metadata["has_state"]:
         items["state"] = ocp.args.StandardRestore()
@@ -207,11 +208,13 @@ class CheckpointManager:
         mean = np.asarray(params, np.float32)
         sha = params_sha256(mean)
         later = [g for g in self.generations() if g >= generation]
-        if later == [generation] and not _is_damaged(self.path(generation)) and _read_metadata(self.path(generation))["params_sha256"] == sha:
+        if (later == [generation] and not _is_damaged(self.path(generation))
+                and _read_metadata(self.path(generation))["params_sha256"] == sha):
             return self.path(generation)
         for g in later:
             if not _is_damaged(self.path(g)):
-                raise CheckpointError(f"checkpoint: generation {generation} is not newer than {self.path(g)}; refusing to overwrite (use a new run directory)")
+                raise CheckpointError(f"checkpoint: generation {generation} is not newer than {self.path(g)}; "
+                                      "refusing to overwrite (use a new run directory)")
         for g in later:
             # A run resumed from an older checkpoint (the newer ones damaged) reaches them again.
             path = self.path(g)

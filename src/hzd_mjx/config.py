@@ -67,7 +67,8 @@ class EnvConfig:
     def check(self, prefix: str = "env") -> None:
         _check(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
         _check(self.physics_dt_s > 0, f"{prefix}.physics_dt_s", "must be > 0")
-        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s", f"must be >= {prefix}.physics_dt_s ({self.physics_dt_s:g})")
+        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s",
+               f"must be >= {prefix}.physics_dt_s ({self.physics_dt_s:g})")
         ratio = self.control_dt_s / self.physics_dt_s
         _check(math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s",
                f"must be a whole multiple of {prefix}.physics_dt_s ({self.physics_dt_s:g})")
@@ -289,10 +290,12 @@ class ESConfig:
     output_bias_sigma_scale: float = 1.0
 
     def check(self, prefix: str = "es") -> None:
-        _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size", f"must be an even number >= 2, got {self.population_size}")
+        _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size",
+               f"must be an even number >= 2, got {self.population_size}")
         _check(self.sigma > 0, f"{prefix}.sigma", f"must be > 0, got {self.sigma}")
         _check(0 < self.sigma_decay <= 1, f"{prefix}.sigma_decay", "must be in (0, 1]")
-        _check(0 <= self.sigma_min <= self.sigma, f"{prefix}.sigma_min", f"must be in [0, {prefix}.sigma] = [0, {self.sigma:g}], got {self.sigma_min:g}")
+        _check(0 <= self.sigma_min <= self.sigma, f"{prefix}.sigma_min",
+               f"must be in [0, {prefix}.sigma] = [0, {self.sigma:g}], got {self.sigma_min:g}")
         _check(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
         _check(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
         _check(0 <= self.learning_rate_min <= self.learning_rate, f"{prefix}.learning_rate_min",
@@ -549,7 +552,8 @@ def stage_config(config: Config, index: int) -> Config:
     if stage.until is not None and stage.until.mean_episode_s:
         episode_s = resolved.env.episode_steps * resolved.env.physics_dt_s
         _check(stage.until.mean_episode_s <= episode_s, f"{where}: until.mean_episode_s",
-               f"{stage.until.mean_episode_s:g} s is longer than the stage's episodes ({episode_s:g} s: env.episode_steps * env.physics_dt_s)")
+               f"{stage.until.mean_episode_s:g} s is longer than the stage's episodes "
+               f"({episode_s:g} s: env.episode_steps * env.physics_dt_s)")
     return resolved
 
 

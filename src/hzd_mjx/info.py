@@ -11,11 +11,12 @@ Exit status: 0 done, 1 writing --export-xml failed, 2 bad input (options, the ch
 
 from __future__ import annotations
 
-import argparse
 import importlib.metadata
 import json
 import math
+import os
 import pathlib
+import platform
 import sys
 
 from hzd_mjx import usage
@@ -41,6 +42,21 @@ def model_section(variant: str, timestep: float) -> dict:
         "timestep_s": float(model.opt.timestep),
         "solver": "Newton",
     }
+
+
+def cpu_name() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; elsewhere `platform.processor()`, or "cpu")."""
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
+def machine_section() -> dict:
+    return {"cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform()}
 
 
 def versions_section() -> dict:
@@ -108,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return usage.EXIT_USAGE
 
-    info = {"model": model_section(args.variant, args.timestep), "versions": versions_section(), "jax": jax_section(),
-            "policy": policy_section()}
+    info = {"model": model_section(args.variant, args.timestep), "machine": machine_section(),
+            "versions": versions_section(), "jax": jax_section(), "policy": policy_section()}
     if args.checkpoint:
         from hzd_mjx.checkpoint import CheckpointError
 

@@ -35,7 +35,8 @@ def initialize(coordinator: str, num_processes: int, process_id: int) -> None:
     fitness needs on CPU-only machines.
     """
     if num_processes < 1 or not 0 <= process_id < num_processes:
-        raise ValueError(f"distributed.initialize: need 0 <= process_id < num_processes, got process_id={process_id}, num_processes={num_processes}")
+        raise ValueError(f"distributed.initialize: need 0 <= process_id < num_processes, "
+                         f"got process_id={process_id}, num_processes={num_processes}")
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
 

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--skip", nargs="+", action="extend", default=[], metavar="NAME",
                         help="scenario or analysis names to leave out")
     parser.add_argument("--quick", action="store_true", help="skip the slow analyses: push_search and floquet")
-    parser.add_argument("--model-xml", metavar="FILE", help="evaluate on this Cassie MJCF (Agility's names) instead of the project's full model")
+    parser.add_argument("--model-xml", metavar="FILE",
+                        help="evaluate on this Cassie MJCF (Agility's names) instead of the project's full model")
     parser.add_argument("--video", action="store_true", help="also render one MP4 per scenario (MUJOCO_GL=egl)")
     parser.add_argument("--jobs", type=int, default=None,
                         help="numba tick: threads of the batches (default: all cores); jax tick: worker processes (default 1)")
@@ -54,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
     parser.add_argument("--push-max-N", type=float, default=300.0, help="upper end of the push search (default 300)")
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
-    parser.add_argument("--floquet-eps", type=float, default=2e-3, help="finite-difference step of the stride map (rad, m; x10 for velocities; default 2e-3)")
+    parser.add_argument("--floquet-eps", type=float, default=2e-3,
+                        help="finite-difference step of the stride map (rad, m; x10 for velocities; default 2e-3)")
     parser.add_argument("--floquet-refine", type=int, default=0, help="fixed-point iterations before differentiating (default 0)")
     parser.add_argument("--resume", action="store_true",
                         help="complete an interrupted evaluation in --out: keep the tasks its report.json finished")

@@ -236,9 +236,10 @@ def _constant_speed(speed: float, duration_s: float) -> Scenario:
 def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
                     settle_s: float = 10.0, num_threads: int = 0, phase: float = 0.0):
     """Walks at `speed` m/s on the numba kernel for settle_s, then to the first Poincare section after it:
-    the tick at `phase` (tau, 0 <= phase < 1) of a right-stance step (phase 0: the tick it begins). Returns (start, period_ticks): the KernelStart
-    (one simulation) entering that tick (its state after the tick before, the controller's memory with it),
-    and one stride (two step times) in control ticks. Raises RuntimeError if the robot falls before it."""
+    the tick at `phase` (tau, 0 <= phase < 1) of a right-stance step (phase 0: the tick it begins). Returns
+    (start, period_ticks): the KernelStart (one simulation) entering that tick (its state after the tick
+    before, the controller's memory with it), and one stride (two step times) in control ticks. Raises
+    RuntimeError if the robot falls before it."""
     dt = config.env.control_dt_s
     if not 0.0 <= phase < 1.0:
         raise ValueError(f"walk_to_section: phase must be in [0, 1), got {phase}")

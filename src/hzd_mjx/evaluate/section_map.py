@@ -407,8 +407,8 @@ def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, ch
 
 
 def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None, speed: float = 0.5,
-                 eps: float = 2e-3, settle_s: float = 10.0, phase: float = SECTION_PHASE, tol: float = RESIDUAL_TOL, step_tol: float = STEP_TOL,
-                 num_threads: int = 0, check_steps: bool = True, settle_strides: int = 40) -> dict:
+                 eps: float = 2e-3, settle_s: float = 10.0, phase: float = SECTION_PHASE, tol: float = RESIDUAL_TOL,
+                 step_tol: float = STEP_TOL, num_threads: int = 0, check_steps: bool = True, settle_strides: int = 40) -> dict:
     """Floquet multipliers of the full-state stride map at `speed` m/s (config: an evaluation config).
 
     Walks to a section (`runner.walk_to_section`), then on stride by stride (at most settle_strides) until a
