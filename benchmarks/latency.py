@@ -87,7 +87,7 @@ def make_paths(config, theta, names: list[str]) -> dict:
     import numpy as np
 
     from hzd_mjx import export
-    from hzd_mjx import policy as policy_lib
+    from hzd_mjx.hzd import policy as policy_lib
     from hzd_mjx.hzd import controller
 
     paths = {}
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_platforms", "cpu")  # the claim is about one CPU process, also on a GPU machine
 
     from hzd_mjx import config as config_lib
-    from hzd_mjx import policy as policy_lib
+    from hzd_mjx.hzd import policy as policy_lib
 
     config = config_lib.load_config(args.config)
     policy = policy_lib.make_policy(config.policy)

@@ -10,7 +10,8 @@ import shutil
 import numpy as np
 import pytest
 
-from hzd_mjx import checkpoint, config as config_lib, curve, info, policy, train
+from hzd_mjx import checkpoint, config as config_lib, curve, info, train
+from hzd_mjx.hzd import policy
 from hzd_mjx.config import ConfigError
 
 TINY = ["env.episode_steps=200", "es.population_size=4", "train.checkpoint_every=1", "train.backend=native"]

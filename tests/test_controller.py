@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.config import ControllerConfig, PolicyConfig
 from hzd_mjx.hzd import controller, frames, pd, regulators, symmetry
 from hzd_mjx.hzd.bezier import bezier
@@ -85,7 +85,7 @@ def synthetic_robot(time_s, joint_q=STANDING_Q14, linvel=(0.0, 0.0, 0.0), yaw=0.
 
 def test_controller_and_policy_do_not_import_mujoco():
     code = (
-        "import sys; import hzd_mjx.hzd.controller, hzd_mjx.hzd.pd, hzd_mjx.policy; "
+        "import sys; import hzd_mjx.hzd.controller, hzd_mjx.hzd.pd, hzd_mjx.hzd.policy; "
         "bad = [m for m in sys.modules if m == 'mujoco' or m.startswith('mujoco.')]; "
         "assert not bad, bad"
     )

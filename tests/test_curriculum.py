@@ -12,7 +12,8 @@ import pytest
 
 from hzd_mjx import checkpoint, config as config_lib, curriculum, gates
 from hzd_mjx.train import build_parser, main, resolve_config
-from hzd_mjx.trainer import Trainer, read_metrics
+from hzd_mjx.rundir import read_metrics
+from hzd_mjx.trainer import Trainer
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["env.episode_steps=200", "es.population_size=4", "train.checkpoint_every=1", "train.backend=native"]
@@ -133,7 +134,7 @@ def test_stages_in_one_run_and_resume_across_a_stage_change(tmp_path, capsys):
 
 def _untrained_checkpoint(run_dir: pathlib.Path) -> pathlib.Path:
     config = config_lib.load_config("walk", ["policy.mirror_observation=true"])
-    from hzd_mjx.policy import make_policy
+    from hzd_mjx.hzd.policy import make_policy
 
     mean = make_policy(config.policy).init(jax.random.PRNGKey(0))
     return checkpoint.CheckpointManager(run_dir).save(1, None, mean, config_lib.to_dict(config))

@@ -109,7 +109,7 @@ def test_noise_scale_multiplies_sigma_per_parameter():
 
 def test_policy_noise_scale_marks_the_final_biases():
     from hzd_mjx.config import PolicyConfig
-    from hzd_mjx.policy import make_policy
+    from hzd_mjx.hzd.policy import make_policy
 
     policy = make_policy(PolicyConfig())
     tree = policy.unravel(jnp.asarray(policy.noise_scale(7.0)))

@@ -465,7 +465,7 @@ def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypat
 def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
     from hzd_mjx.checkpoint import CheckpointManager
 
-    from hzd_mjx.policy import make_policy
+    from hzd_mjx.hzd.policy import make_policy
 
     trained = config_lib.from_dict({"env": {"physics_dt_s": 0.001, "control_dt_s": 0.002, "episode_steps": 5000}})
     saved = np.arange(float(make_policy(trained.policy).num_params))  # the checkpoint must fit its config's policy

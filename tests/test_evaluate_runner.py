@@ -16,7 +16,7 @@ from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.evaluate import cli, runner, suite
 from hzd_mjx.evaluate.scenarios import Command, Push, Scenario
 from hzd_mjx.evaluate.trajectory import CSV_COLUMNS
-from hzd_mjx.policy import make_policy
+from hzd_mjx.hzd.policy import make_policy
 from hzd_mjx.robot import cassie
 
 

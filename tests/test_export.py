@@ -10,7 +10,7 @@ import pytest
 
 from hzd_mjx import config as config_lib
 from hzd_mjx import export
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.hzd import controller
 from hzd_mjx.types import RobotState
 

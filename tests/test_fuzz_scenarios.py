@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import cli, runner, scenarios, suite
-from hzd_mjx.policy import make_policy
+from hzd_mjx.hzd.policy import make_policy
 from hzd_mjx.usage import UsageError
 
 FIELDS = ("name", "duration_s", "commands", "pushes", "dt", "track_last_s")

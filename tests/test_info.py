@@ -13,7 +13,7 @@ import numpy as np
 
 from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.info import main
-from hzd_mjx.policy import make_policy
+from hzd_mjx.hzd.policy import make_policy
 
 
 def _info_json(capsys, *args) -> dict:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.config import ConfigError, ControllerConfig, PolicyConfig, load_config
 from hzd_mjx.hzd import params as params_lib
 from hzd_mjx.hzd import symmetry

@@ -75,7 +75,7 @@ def test_task_tick_adds_the_step_terms_to_the_reward():
     import mujoco
 
     from hzd_mjx.backends import common
-    from hzd_mjx.policy import make_policy
+    from hzd_mjx.hzd.policy import make_policy
     from hzd_mjx.task import core
 
     zero = {f"reward.{name}=0" for name in config_lib.RewardConfig.TERMS}

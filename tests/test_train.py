@@ -13,7 +13,8 @@ import pytest
 
 from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.train import main
-from hzd_mjx.trainer import Trainer, read_metrics
+from hzd_mjx.rundir import read_metrics
+from hzd_mjx.trainer import Trainer
 
 TINY = ["env.episode_steps=200", "es.population_size=4", "train.checkpoint_every=1", "train.backend=native"]
 

@@ -35,7 +35,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from hzd_mjx.config import PolicyConfig
-from hzd_mjx.policy import count_params
+from hzd_mjx.hzd.policy import count_params
 
 PREFIX = "gen_"
 _NAME = re.compile(rf"^{PREFIX}(\d+)$")  # orbax's temporaries (gen_000120.orbax-checkpoint-tmp-...) never match

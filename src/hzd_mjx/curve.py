@@ -19,7 +19,7 @@ import sys
 
 from hzd_mjx import config as config_lib
 from hzd_mjx import usage
-from hzd_mjx.trainer import CONFIG_FILE, METRICS_FILE, read_metrics
+from hzd_mjx.rundir import CONFIG_FILE, METRICS_FILE, read_metrics
 
 
 def _read_stage(run_dir: pathlib.Path) -> tuple[list[dict], float | None]:

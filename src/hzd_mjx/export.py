@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.config import Config, ControllerConfig, PolicyConfig
 from hzd_mjx.hzd import symmetry
 from hzd_mjx.hzd.bezier import DEGREE

@@ -78,7 +78,7 @@ def jax_section() -> dict:
 
 def policy_section() -> dict:
     from hzd_mjx import config as config_lib
-    from hzd_mjx import policy
+    from hzd_mjx.hzd import policy
 
     net = policy.make_policy(config_lib.Config().policy)
     return {"num_inputs": int(net.num_inputs), "num_outputs": int(net.num_outputs), "num_params": int(net.num_params)}

@@ -34,11 +34,10 @@ from hzd_mjx import gates as gates_lib
 from hzd_mjx.backends import make_backend, resolve_backend
 from hzd_mjx.config import Config
 from hzd_mjx.es import distributed
-from hzd_mjx.policy import make_policy
+from hzd_mjx.hzd.policy import make_policy
+from hzd_mjx.rundir import CONFIG_FILE, METRICS_FILE
 from hzd_mjx.task import core
 
-METRICS_FILE = "metrics.jsonl"
-CONFIG_FILE = "config.yaml"
 # Settings the backend is built from: a stage that changes any of them gets a new backend.
 _BACKEND_SECTIONS = ("env", "reward", "controller", "policy")
 _BACKEND_SETTINGS = ("es.population_size", "es.episodes_per_member", "train.num_threads", "train.native_tick")
@@ -395,22 +394,3 @@ def _progress(total: int, initial: int, enabled: bool):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, initial=initial, unit="gen", dynamic_ncols=True)
-
-
-def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
-    """The metrics records of a run directory, in generation order (later lines win on resume).
-
-    Raises ValueError naming the file and line if a line is not a JSON record with a generation.
-    """
-    path = pathlib.Path(run_dir) / METRICS_FILE
-    if not path.exists():
-        return []
-    by_generation = {}
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        if line.strip():
-            try:
-                record = json.loads(line)
-                by_generation[record["generation"]] = record
-            except (ValueError, KeyError, TypeError):
-                raise ValueError(f"{path}: line {number} is not a metrics record") from None
-    return [by_generation[g] for g in sorted(by_generation)]

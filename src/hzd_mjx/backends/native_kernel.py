@@ -44,7 +44,7 @@ from numba.extending import intrinsic
 from hzd_mjx.config import Config
 from hzd_mjx.hzd import symmetry
 from hzd_mjx.hzd.params import NUM_ALPHA_OUTPUTS, NUM_FREE_COEFFS, NUM_KD, NUM_KFP, output_bounds
-from hzd_mjx.policy import MIRROR_SIGNS, Policy, dense_layers, input_ranges
+from hzd_mjx.hzd.policy import MIRROR_SIGNS, Policy, dense_layers, input_ranges
 from hzd_mjx.task import core
 from hzd_mjx.task import reward as reward_lib
 

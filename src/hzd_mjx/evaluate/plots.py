@@ -154,7 +154,7 @@ def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> 
 
 def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | list[float] | None = None,
                   title: str = "", stage_starts: tuple[tuple[int, str], ...] | list = ()) -> pathlib.Path:
-    """The training curve of a run (`trainer.read_metrics`): the population's mean and best episode
+    """The training curve of a run (`rundir.read_metrics`): the population's mean and best episode
     return and its mean episode length per generation (in s when physics_dt_s is given: one step for
     all records or one per record), against generations and cumulative samples. stage_starts: (generation,
     label) pairs, each drawn as a dashed line where a stage of a multi-stage training begins."""

@@ -56,7 +56,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.config import ControllerConfig, PolicyConfig
 from hzd_mjx.hzd import frames, regulators, symmetry
 from hzd_mjx.hzd.bezier import bezier, bezier_derivative

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from hzd_mjx import policy as policy_lib
+from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.config import Config, RewardConfig
 from hzd_mjx.hzd import controller as hzd_controller
 from hzd_mjx.hzd.pd import pd_torque

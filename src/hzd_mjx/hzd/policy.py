@@ -6,7 +6,7 @@ ES optimises one flat parameter vector theta (5069 float32 numbers with the defa
 Inputs, in order (`INPUT_NAMES`): desired vx, vy; step-averaged vx, vy; step-averaged velocity errors
 ex, ey (actual - desired); pelvis roll, pitch, yaw; roll, pitch, yaw rates. Velocities are in the
 heading frame. `normalise` maps each to [-0.5, 0.5] with PolicyConfig's ranges. The outputs are
-decoded by `hzd.params.decode` (re-exported here).
+decoded by `hzd.params.decode`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from hzd_mjx.config import PolicyConfig
-from hzd_mjx.hzd.params import NUM_OUTPUTS, ControllerParams, decode  # noqa: F401  (re-exported)
+from hzd_mjx.hzd.params import NUM_OUTPUTS
 
 INPUT_NAMES = (
     "command_vx", "command_vy", "avg_vx", "avg_vy", "avg_error_vx", "avg_error_vy",
