@@ -165,3 +165,15 @@ def test_training_curve_cli(tmp_path, capsys):
     assert curve.main([str(tmp_path / "empty")]) == 2
     assert "metrics.jsonl: no metrics records" in capsys.readouterr().err
     assert curve.main([str(run_dir), str(tmp_path / "empty")]) == 2
+
+
+def test_the_main_job_on_a_cpu_is_the_walking_recipe(tmp_path):
+    """`python -m hzd_mjx.train` with no --config runs configs/recipe.yaml on a CPU: stages, gates, and the
+    stop at the first checkpoint that passes the paper's gate suite."""
+    from hzd_mjx import train
+
+    assert jax.default_backend() == "cpu" and train._default_preset() == "recipe"
+    config, run_dir = train.resolve_config(train.build_parser().parse_args([]))
+    assert run_dir.name.startswith("recipe-") and config == config_lib.load_config("recipe")
+    assert config.train.stop_when == "paper_suite" and len(config.train.stages) >= 2
+    assert any(dict(stage.overrides).get("train.gate_every", 0) > 0 for stage in config.train.stages)

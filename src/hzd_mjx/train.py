@@ -1,6 +1,6 @@
 """`python -m hzd_mjx.train`: train the HZD walking policy with Evolution Strategies.
 
-    python -m hzd_mjx.train                                      # default preset, best backend here
+    python -m hzd_mjx.train                                      # default preset (recipe on a CPU), best backend
     python -m hzd_mjx.train --config configs/smoke.yaml --run-dir runs/smoke
     python -m hzd_mjx.train --config paper es.sigma=0.05 train.num_generations=500
     python -m hzd_mjx.train --config recipe --seed 3               # stages and gates (configs/recipe.yaml)
@@ -27,7 +27,7 @@ from hzd_mjx import config as config_lib
 from hzd_mjx import usage
 from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
 
-DEFAULT_CPU_PRESET = "cpu"
+DEFAULT_CPU_PRESET = "recipe"  # configs/recipe.yaml: stages and gates, ends at the first passing checkpoint
 DEFAULT_GPU_PRESET = "gpu"
 
 
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = usage.ArgumentParser(prog="python -m hzd_mjx.train", description=__doc__.splitlines()[0],
                                   formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. es.sigma=0.05")
-    parser.add_argument("--config", help="a YAML file or a preset name in configs/ (default: cpu, or gpu on a GPU)")
+    parser.add_argument("--config", help="a YAML file or a preset name in configs/ (default: recipe, or gpu on a GPU)")
     parser.add_argument("--run-dir", help="where checkpoints and metrics go (default: runs/<preset>-<time>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its newest valid checkpoint")
     parser.add_argument("--backend", choices=("auto", "native", "mjx"), help="physics backend (overrides train.backend)")
