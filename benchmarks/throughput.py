@@ -16,8 +16,7 @@ For each backend and batch size, in one process, with the same model, timestep a
   closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
                native, as the trainer builds the backend, with the preset's `train.native_tick`, and beside it
                the other tick, reported as `closed_loop_<tick>_tick_steps_per_s`, and the numba tick run tick
-               by tick on the batch, `closed_loop_numba_ticks_steps_per_s`; with --pipelined also
-               `pipeline=True`; the jitted `rollout_fn` on MJX).
+               by tick on the batch, `closed_loop_numba_ticks_steps_per_s`; the jitted `rollout_fn` on MJX).
   generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
 Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
 simulations still alive (what training gets); a native simulation that falls is stepped no more, an MJX
@@ -65,8 +64,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--generations", type=int, default=1, help="ES generations per generation measurement")
     parser.add_argument("--threads", type=int, default=0, help="native threads (0: all cores)")
     parser.add_argument("--measure", nargs="+", choices=MEASURES, default=list(MEASURES))
-    parser.add_argument("--pipelined", action="store_true", help="native: also measure the pipelined closed loop "
-                        "(NativeBackend(pipeline=True))")
     parser.add_argument("--json", metavar="FILE", help="write the rows as a JSON list")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. env.solver_iterations=2")
     return parser.parse_args(argv)
@@ -184,31 +181,25 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     backend = NativeBackend(config, batch, args.threads, tick="jax")
     by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
     tick_by_tick = NativeBackend(config, batch, args.threads, model=backend.model, tick="numba", compiled=False)
-    sims = by_tick["numba"]._sims  # the compiled loop's simulations (None where MuJoCo's library is not found)
+    sims = by_tick["numba"].sims  # the compiled loop's simulations (None where MuJoCo's library is not found)
     trainer = by_tick[config.train.native_tick]  # as the trainer builds it
     other_tick = "numba" if config.train.native_tick == "jax" else "jax"
-    pipelined = NativeBackend(config, batch, args.threads, model=backend.model, pipeline=True) if args.pipelined else None
     thetas = population(backend.task.policy, batch, config.es.sigma)
     keys = member_keys(batch)
-    episodes = backend._episodes(keys)
-    initial_qpos = np.asarray(backend._initial_qpos(episodes), np.float64)
-    pelvis = backend.index.layout.pelvis_body
+    episodes = backend.episodes(keys)
+    initial_qpos = backend.initial_qpos(episodes)
 
     # One plain rollout compiles the jitted task and records what the physics was given at every tick.
-    alive_log, ctrl_log, force_log = [], [], []
+    alive_log, controls_log = [], []
 
     def recorder(tick, time_s, batch_, carry):
         alive_log.append(np.asarray(carry.alive))
         if tick:  # the batch holds the controls of the previous tick until this tick's are written
-            ctrl_log.append(backend._ctrl.copy())
-            force_log.append(backend._xfrc[:, pelvis, :3].copy())
+            controls_log.append(backend.controls())
 
     backend.rollout(thetas, episodes, recorder=recorder)
-    ctrl_log.append(backend._ctrl.copy())
-    force_log.append(backend._xfrc[:, pelvis, :3].copy())
-    final_qpos = backend._qpos.copy()
-    if pipelined is not None:
-        pipelined.evaluate(thetas, keys)  # compiles the half-batch shapes
+    controls_log.append(backend.controls())
+    final_qpos = backend.qpos.copy()
     by_tick["numba"].evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
     tick_by_tick.evaluate(thetas, keys)
     compile_s = time.perf_counter() - compile_start
@@ -219,12 +210,11 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     def replay() -> int:
         backend.reset(initial_qpos)
         steps = 0
-        for alive, ctrl, force in zip(alive_log, ctrl_log, force_log):
+        for alive, (servo, force) in zip(alive_log, controls_log):
             if not alive.any():
                 break
-            backend._ctrl[:] = ctrl
-            backend._xfrc[:, pelvis, :3] = force
-            if alive.all():  # as NativeBackend._step: the whole batch without ids
+            backend.apply(servo, force)
+            if alive.all():  # as NativeBackend.step: the whole batch without ids
                 backend.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
             else:
                 backend.batch.step(ids=np.flatnonzero(alive), nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
@@ -246,7 +236,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         raw_compiled()  # compiles the physics loop
 
     replay()
-    replay_identical = bool(np.array_equal(backend._qpos, final_qpos))
+    replay_identical = bool(np.array_equal(backend.qpos, final_qpos))
 
     strategy, es_params = es.make_policy_es(config.es, backend.task.policy)
     es_state = strategy.init(jnp.asarray(thetas[0]), es_params)
@@ -286,8 +276,6 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         measures["closed"] = lambda: closed(trainer)
         measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
         measures["closed_numba_ticks"] = lambda: closed(tick_by_tick)
-        if pipelined is not None:
-            measures["closed_pipelined"] = lambda: closed(pipelined)
     if "generation" in args.measure:
         measures["generation"] = generations
     load_before, samples, rates = measure_all(measures, args.repeats)
@@ -305,7 +293,6 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         "closed_loop_steps_per_s": rates.get("closed"),
         f"closed_loop_{other_tick}_tick_steps_per_s": rates.get(f"closed_{other_tick}"),
         "closed_loop_numba_ticks_steps_per_s": rates.get("closed_numba_ticks"),
-        "closed_loop_pipelined_steps_per_s": rates.get("closed_pipelined"),
         "generation_samples_per_s": rates.get("generation"),
         "replay_identical": replay_identical,
         "alive_fraction": float(np.mean(result.length_steps) / env.episode_steps),
@@ -466,8 +453,8 @@ def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "tick by tick", "pipelined",
-              "generation", "ratio", "paired", "other ratio", "ratio_replay", "compile s")
+    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "tick by tick", "generation",
+              "ratio", "paired", "other ratio", "ratio_replay", "compile s")
     print(" | ".join(f"{h:>11}" for h in header))
     for row in rows:
         tick = row.get("native_tick", "-")
@@ -476,7 +463,6 @@ def print_table(rows: list[dict]) -> None:
                  _fmt(row.get("replay_steps_per_s")), _fmt(row.get("closed_loop_steps_per_s")),
                  _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")),
                  _fmt(row.get("closed_loop_numba_ticks_steps_per_s")),
-                 _fmt(row.get("closed_loop_pipelined_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
                  _fmt(row.get("ratio_paired"), digits=3),
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),

@@ -78,12 +78,12 @@ def test_same_key_same_start_command_and_pushes_on_both_backends(config, mjx_bac
     mjx_qpos = np.stack([np.asarray(mjx_backend.initial_data(jax.tree.map(lambda x: x[i], episodes)).qpos)
                          for i in range(NUM_SMALL)])
     native = NativeBackend(config, NUM_SMALL, 1)
-    native.reset(np.asarray(native._initial_qpos(episodes), np.float64))
+    native.reset(native.initial_qpos(episodes))
     np.testing.assert_allclose(native.batch.bind("qpos"), mjx_qpos, atol=1e-6)
     np.testing.assert_array_equal(mjx_qpos[0], mjx_qpos[1])
     assert not np.array_equal(mjx_qpos[0], mjx_qpos[2])
     # Keys from the native evaluate path give the same episodes.
-    np.testing.assert_array_equal(np.asarray(native._episodes(keys).command), np.asarray(episodes.command))
+    np.testing.assert_array_equal(np.asarray(native.episodes(keys).command), np.asarray(episodes.command))
 
 
 def test_nan_in_one_native_simulation_is_a_fall_with_the_worst_return(config, thetas, episodes):

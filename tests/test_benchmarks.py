@@ -1,5 +1,5 @@
-"""The benchmark scripts run end to end at tiny sizes and write their JSON; the pipelined native loop gives
-the plain loop's results bit for bit. No timing is asserted anywhere: speed lives in benchmarks/RESULTS.md."""
+"""The benchmark scripts run end to end at tiny sizes and write their JSON. No timing is asserted anywhere: speed
+lives in benchmarks/RESULTS.md."""
 
 from __future__ import annotations
 
@@ -8,12 +8,9 @@ import pathlib
 import subprocess
 import sys
 
-import jax
-import numpy as np
 import pytest
 
 from hzd_mjx import config as config_lib
-from hzd_mjx.backends.native import NativeBackend
 
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 THROUGHPUT_KEYS = {"backend", "device", "batch", "raw_steps_per_s", "closed_loop_steps_per_s",
@@ -36,11 +33,11 @@ def _positive(row: dict, keys) -> None:
 
 def test_throughput_native_writes_rows(tmp_path):
     rows = _run("throughput", "--backend", "native", "--batch", "4", "--episode-steps", "16", "--repeats", "1",
-                "--pipelined", tmp_path=tmp_path)
+                tmp_path=tmp_path)
     (row,) = rows
     assert THROUGHPUT_KEYS <= set(row) and row["backend"] == "native" and row["batch"] == 4
     _positive(row, ("raw_steps_per_s", "replay_steps_per_s", "closed_loop_steps_per_s",
-                    "closed_loop_pipelined_steps_per_s", "generation_samples_per_s", "ratio", "ratio_replay",
+                    "closed_loop_numba_ticks_steps_per_s", "generation_samples_per_s", "ratio", "ratio_replay",
                     "cpu_ratio_replay", "compile_s"))
     assert row["replay_identical"] is True  # the replay re-ran the closed loop's physics exactly
 
@@ -80,22 +77,3 @@ def test_latency_writes_rows(tmp_path):
         assert {"path", "device", "batch", "median_us", "p99_us", "max_us"} <= set(row)
         _positive(row, ("median_us", "mean_us", "p99_us", "max_us"))
 
-
-@pytest.mark.parametrize("num_envs", [4, 7])
-def test_pipelined_native_rollouts_are_bit_identical_to_the_plain_loop(num_envs):
-    """Half-batches on a worker thread: same states, controls and results as the plain loop, falls included."""
-    # A strict tilt limit makes the robots "fall" at different ticks, so early ends are covered.
-    config = config_lib.load_config(None, ["env.episode_steps=400", "env.init_joint_noise_rad=0.3", "env.max_abs_angle_rad=0.03"])
-    plain = NativeBackend(config, num_envs, 1)
-    pipelined = NativeBackend(config, num_envs, 1, model=plain.model, pipeline=True)
-    policy = plain.task.policy
-    thetas = np.stack([np.asarray(policy.init(jax.random.PRNGKey(i))) * (1 + 2 * i) for i in range(num_envs)])
-    keys = jax.random.split(jax.random.PRNGKey(1), num_envs)
-    expected = plain.evaluate(thetas, keys)
-    plain_qpos = plain.batch.bind("qpos").copy()
-    result = pipelined.evaluate(thetas, keys)
-    for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(result)):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(pipelined.batch.bind("qpos"), plain_qpos)
-    lengths = np.asarray(expected.length_steps)
-    assert len(set(lengths.tolist())) > 1 and lengths.min() < config.env.episode_steps, lengths  # staggered ends

@@ -10,7 +10,6 @@ step-means lateral derivative, touchdown swaps, mirrored observations, command c
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numba
 import numpy as np
@@ -60,26 +59,22 @@ def _expected(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
 
 def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     name, config, ref, numba_backend, thetas = variant
-    kernel = numba_backend._kernel
+    kernel = numba_backend.kernel
     keys = jax.random.split(jax.random.PRNGKey(7), NUM_ENVS)
-    episodes = ref._episodes(keys)
-    ref.reset(np.asarray(ref._initial_qpos(episodes), np.float64))
-    site_xpos, subtree_com = ref._kinematics()
-    carry = ref._start(jnp.asarray(thetas), episodes, ref._qpos, ref._qvel, site_xpos, subtree_com)
-    layers = ref._layers(jnp.asarray(thetas))
-    everyone = slice(0, NUM_ENVS)
-    ctrl, xfrc = np.zeros_like(ref._ctrl), np.zeros_like(ref._xfrc)
+    episodes = ref.episodes(keys)
+    ref.reset(ref.initial_qpos(episodes))
+    carry = ref.initial_carry(thetas, episodes)
+    layers = ref.layers(thetas)
+    ctrl, xfrc = np.zeros((NUM_ENVS, ref.model.nu)), np.zeros((NUM_ENVS, ref.model.nbody, 6))  # the kernel's outputs
     expected_time, swaps, falls, captures = 0.0, 0, 0, 0
     for tick in range(config.env.num_ticks):
         state = kernel.start(thetas, carry, episodes)  # the JAX tick's state before this tick
-        site_xpos, subtree_com = ref._kinematics()
-        alive, num_alive = kernel.tick(state, tick, expected_time, ref._qpos, ref._qvel, ref._time, site_xpos,
+        site_xpos, subtree_com = ref.kinematics()
+        alive, num_alive = kernel.tick(state, tick, expected_time, ref.qpos, ref.qvel, ref.time, site_xpos,
                                        subtree_com, ctrl, xfrc)
         alive = alive.copy()
         assert num_alive == alive.sum()
-        finite = ref._finite(everyone, expected_time)
-        new_carry, servo, force = ref._tick(np.int32(tick), layers, carry, episodes, ref._qpos, ref._qvel, site_xpos,
-                                            subtree_com, finite)
+        new_carry, servo, force = ref.jax_tick(tick, layers, carry, episodes, ref.finite(expected_time))
         fs, ist = _expected(new_carry)
         # A robot that has ended keeps its totals; the JAX tick still advances its controller, which nothing
         # reads, and the kernel does not: compare the controller state of the robots that were alive.
@@ -104,8 +99,8 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
         carry = new_carry
         if not alive.any():
             break
-        ref._apply(everyone, servo, force)
-        expected_time = ref._step(everyone, alive, expected_time)
+        ref.apply(servo, force)
+        expected_time = ref.step(alive, expected_time)
     # The trajectories exercised what they were meant to.
     assert swaps >= NUM_ENVS and captures >= 1, (swaps, captures)  # touchdown swaps often come before mid-step
     assert falls >= 1 or name == "default", "no robot fell: termination was not compared"
@@ -130,15 +125,15 @@ def test_compiled_rollouts_equal_the_tick_by_tick_loop_bit_for_bit(variant):
     """The compiled rollout (each simulation's episode on one thread, MuJoCo stepped from numba) against the
     numba tick run tick by tick with `Batch.step`: the same results and the same final states, to the bit."""
     name, config, ref, numba_backend, thetas = variant
-    assert numba_backend._sims is not None  # MuJoCo's library was found: the compiled path is what ran
+    assert numba_backend.sims is not None  # MuJoCo's library was found: the compiled path is what ran
     tick_by_tick = NativeBackend(config, NUM_ENVS, 1, model=ref.model, tick="numba", compiled=False)
-    episodes = ref._episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
+    episodes = ref.episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
     compiled = numba_backend.rollout(thetas, episodes)
     expected = tick_by_tick.rollout(thetas, episodes)
     for field in ("total_return", "terms", "length_steps", "diverged"):
         np.testing.assert_array_equal(getattr(compiled, field), getattr(expected, field), err_msg=field)
-    np.testing.assert_array_equal(np.stack([d.qpos for d in numba_backend._sims.datas]), tick_by_tick._qpos)
-    np.testing.assert_array_equal(np.stack([d.qvel for d in numba_backend._sims.datas]), tick_by_tick._qvel)
+    np.testing.assert_array_equal(np.stack([d.qpos for d in numba_backend.sims.datas]), tick_by_tick.qpos)
+    np.testing.assert_array_equal(np.stack([d.qvel for d in numba_backend.sims.datas]), tick_by_tick.qvel)
     assert compiled.length_steps.min() < config.env.episode_steps or name == "default"  # falls ended some early
 
 
@@ -149,12 +144,12 @@ def test_compiled_rollouts_on_two_threads_equal_one_thread_bit_for_bit():
     one = NativeBackend(config, NUM_ENVS, 1, tick="numba")
     two = NativeBackend(config, NUM_ENVS, 2, model=one.model, tick="numba")
     thetas = _population(one)
-    episodes = one._episodes(jax.random.split(jax.random.PRNGKey(17), NUM_ENVS))
+    episodes = one.episodes(jax.random.split(jax.random.PRNGKey(17), NUM_ENVS))
     expected, got = one.rollout(thetas, episodes), two.rollout(thetas, episodes)
     for field in ("total_return", "terms", "length_steps", "diverged"):
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
-    np.testing.assert_array_equal(np.stack([d.qpos for d in two._sims.datas]),
-                                  np.stack([d.qpos for d in one._sims.datas]))
+    np.testing.assert_array_equal(np.stack([d.qpos for d in two.sims.datas]),
+                                  np.stack([d.qpos for d in one.sims.datas]))
     assert len(set(expected.length_steps.tolist())) > 1  # episodes of different lengths: the hand-out mattered
 
 
@@ -185,38 +180,40 @@ def test_the_shared_counter_hands_out_every_simulation_once(num_items):
 def test_the_compiled_physics_steps_as_the_batch_does():
     config = _config("default")
     backend = NativeBackend(config, 3, 1, tick="numba")
-    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(2), 3))
-    qpos = np.asarray(backend._initial_qpos(episodes), np.float64)
+    episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(2), 3))
+    qpos = backend.initial_qpos(episodes)
     qvel = np.random.default_rng(0).normal(0.0, 0.2, (3, backend.model.nv))
     backend.reset(qpos, qvel)
-    backend._sims.reset(qpos, qvel)
-    backend._ctrl[:, backend.index.servo_ids[0]] = 0.5  # some torque
-    for data in backend._sims.datas:
+    backend.sims.reset(qpos, qvel)
+    servo = np.zeros((3, *backend.index.servo_ids.shape))
+    servo[:, 0] = 0.5  # some torque (the u0 row)
+    backend.apply(servo, np.zeros((3, 3)))
+    for data in backend.sims.datas:
         data.ctrl[backend.index.servo_ids[0]] = 0.5
     for _ in range(40):
         backend.batch.step(nstep=2, stage=mujoco.mjtStage.mjSTAGE_VEL)
-    backend._sims.step(40, 2, 1)
+    backend.sims.step(40, 2, 1)
     for field in ("qpos", "qvel", "site_xpos", "subtree_com"):
-        np.testing.assert_array_equal(np.stack([getattr(d, field) for d in backend._sims.datas]),
+        np.testing.assert_array_equal(np.stack([getattr(d, field) for d in backend.sims.datas]),
                                       backend.batch.bind(field), err_msg=field)
-    assert np.abs(backend._qpos - qpos).max() > 1e-3  # it moved
+    assert np.abs(backend.qpos - qpos).max() > 1e-3  # it moved
 
 
 def test_nan_in_the_compiled_rollout_is_a_fall_with_the_worst_return():
     config = _config("default")
     backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
     thetas = _population(backend, sigma=0.03)
-    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(5), NUM_ENVS))
-    env, kernel, sims = config.env, backend._kernel, backend._sims
-    backend.reset(np.asarray(backend._initial_qpos(episodes), np.float64))
-    carry = backend._start(jnp.asarray(thetas), episodes, backend._qpos, backend._qvel, *backend._kinematics())
+    episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(5), NUM_ENVS))
+    env, kernel, sims = config.env, backend.kernel, backend.sims
+    backend.reset(backend.initial_qpos(episodes))
+    carry = backend.initial_carry(thetas, episodes)
     time_at_40 = 0.0
     for _ in range(40):
         time_at_40 += env.substeps * env.physics_dt_s  # as the rollout's clock accumulates
 
     def run(corrupt: bool):
         state = kernel.start(thetas, carry, episodes)
-        sims.reset(backend._qpos, backend._qvel)
+        sims.reset(backend.qpos, backend.qvel)
         kernel.rollout(state, sims, 0, 40, env.substeps, env.physics_dt_s, 1)
         if corrupt:
             sims.datas[2].qpos[9] = np.nan
@@ -237,9 +234,9 @@ def test_without_mujocos_library_the_numba_tick_runs_tick_by_tick(monkeypatch):
     monkeypatch.setattr(native_kernel, "mujoco_functions", lambda: None)
     with pytest.warns(RuntimeWarning, match="library was not found"):
         backend = NativeBackend(config, 2, 1, tick="numba")
-    assert backend._sims is None
+    assert backend.sims is None
     thetas = _population(backend)[:2]
-    result = backend.rollout(thetas, backend._episodes(jax.random.split(jax.random.PRNGKey(5), 2)), num_ticks=20)
+    result = backend.rollout(thetas, backend.episodes(jax.random.split(jax.random.PRNGKey(5), 2)), num_ticks=20)
     assert np.all(result.length_steps > 0)
 
 
@@ -255,7 +252,7 @@ def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
         if tick == 40:
             b.batch.bind("qpos")[2, 9] = np.nan
 
-    episodes = backend._episodes(keys)
+    episodes = backend.episodes(keys)
     with pytest.warns(RuntimeWarning, match="diverged"):
         corrupted = backend.rollout(thetas, episodes, inject=inject)
     assert bool(corrupted.diverged[2]) and corrupted.total_return[2] == core.WORST_RETURN
@@ -269,7 +266,7 @@ def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
     config = config_lib.Config()  # the package defaults
     backend = NativeBackend(config, 2, 1, tick="numba")
     thetas = np.stack([np.asarray(backend.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
-    episodes = backend._episodes(jax.random.split(jax.random.PRNGKey(0), 2))
+    episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(0), 2))
     seen = []
     backend.rollout(thetas, episodes, num_ticks=3, recorder=lambda tick, t, batch, carry: seen.append(carry))
     assert len(seen) == 3 and isinstance(seen[0], core.Carry)  # the recorder saw the JAX task's carries
@@ -283,7 +280,7 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     row k's physics; a run continued from a saved start goes on as the one run did, to the solver's warm start),
     and a fall's row is the last."""
     name, config, ref, numba_backend, thetas = variant
-    episodes = ref._episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
+    episodes = ref.episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
     limits = np.array([config.env.num_ticks, 50, 1, config.env.num_ticks, 120, 7])
     plain = numba_backend.run_recorded(thetas, episodes, limits)
     recorded = numba_backend.run_recorded(thetas, episodes, limits, capacity=int(limits.max()))
@@ -300,7 +297,7 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     fell = record.ticks[np.arange(NUM_ENVS), np.maximum(record.length - 1, 0), native_kernel.R_ALIVE] == 0
     np.testing.assert_array_equal(record.length, np.where(fell, ticks_alive + 1, limits))
     np.testing.assert_array_equal(record.length <= limits, True)
-    np.testing.assert_allclose(record.state[:, 0, :nq], np.asarray(ref._initial_qpos(episodes)), atol=1e-6)
+    np.testing.assert_allclose(record.state[:, 0, :nq], ref.initial_qpos(episodes), atol=1e-6)
     assert fell.any() or name == "default"
     # Row k + 1 is where a run of k + 1 ticks stops, and a run continued from its end goes on as one run does.
     short = numba_backend.run_recorded(thetas, episodes, 30)

@@ -423,7 +423,7 @@ class Config:
             observed_low, observed_high = getattr(self.policy, observed)
             _check(observed_low <= low and high <= observed_high, f"env.{command}",
                    f"{[low, high]} must lie inside policy.{observed} {[observed_low, observed_high]}, the policy's input range")
-        if self.train.native_tick == "numba":  # backends/native_kernel.py keeps each layer's activations in 64 floats
+        if self.train.native_tick == "numba":  # kernel/policy.py keeps each layer's activations in 64 floats
             _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
 

@@ -1,41 +1,39 @@
 """Native MuJoCo backend for CPUs: the task's control tick between MuJoCo's physics steps, on all cores.
 
-With the JAX tick, on a `mujoco.batch.Batch`, per control tick: read the batch's live qpos/qvel (and the
-kinematics computed by the previous step), run the jitted, vmapped `Task.tick` on the simulations, write
-the servo controls and push forces, then step only the simulations still alive for `substeps` physics
-steps. The PD law runs inside MuJoCo at every physics step (`robot.cassie.add_pd_actuators`), so the
-controller runs once per control tick, not per step.
+Per control tick: read the simulations' qpos/qvel (and the kinematics computed by the previous step), run
+the controller, write the servo controls and push forces, then step only the simulations still alive for
+`substeps` physics steps. The PD law runs inside MuJoCo at every physics step (`robot.cassie.add_pd_actuators`),
+so the controller runs once per control tick, not per step.
 
 Two implementations of the tick (`tick`, the config's `train.native_tick`): "jax", the task's own tick
 (`task.core.Task.tick`, jitted and vmapped), the reference; "numba", `native_kernel`, the same equations
-compiled, which agree with the JAX tick to float32 rounding (tests/test_native_kernel.py). With the numba tick
-a whole rollout is one compiled call (`compiled=True`, the default): each simulation has its own MjData and
-runs its episode on one of the threads, controller and physics in turn (MuJoCo's mj_step2 and mj_step1
-called from the compiled loop), so the data of the simulation a core is on stays in that core's caches and
-Python is not visited per tick. It steps the physics as `Batch.step` does, to the bit (a test checks it).
-`compiled=False` runs the numba tick tick by tick on the batch instead (one compiled loop over the
-simulations, then `Batch.step`), as does a rollout with an inject hook. A recorder (evaluation, tests) needs
-the JAX task's carry, so a rollout with one always runs the JAX tick. benchmarks/RESULTS.md has the rates.
+compiled, which agree with the JAX tick to float32 rounding (tests/test_native_kernel.py).
 
-Pipelining (`pipeline=True`, off by default; four or more simulations): the batch is split into two halves
-and the controller of one half runs on a worker thread while `Batch.step` (which releases the GIL) steps
-the other half, so that idle cores can run the controller during the physics. Every simulation sees the
-same states, controls and ticks as in the plain loop, and the results are bit-identical to it (a test
-checks this; a half of ONE simulation is not: XLA compiles a batch of one differently, and a reward term
-then differs in its last bit, hence the minimum of four). The plain loop runs when a recorder or an inject
-hook is given, which see the whole batch. On the shared 2-core machine this project is measured on, the
-pipeline costs more CPU per step than it hides (a second controller call per tick, thread hand-offs), so
-it is off by default: benchmarks/RESULTS.md has the figures.
+Three rollout loops, one per mode that has a user (`rollout` picks one):
+- `_run_plain`: the JAX tick on the `mujoco.batch.Batch`, tick after tick. Runs with tick="jax" and for every
+  rollout given a recorder (evaluation, tests), which reads the JAX task's carry.
+- `_run_compiled`: with tick="numba" and `compiled=True` (the default), a whole rollout in one compiled call
+  (`native_kernel.Kernel.rollout`): each simulation has its own MjData and runs its episode on one of the
+  threads, controller and physics in turn (MuJoCo's mj_step2 and mj_step1 called from numba). It steps the
+  physics as `Batch.step` does, to the bit (a test checks it). Training with the numba tick runs it;
+  `run_recorded` (evaluation) runs the same compiled loop with a per-tick recording.
+- `_run_kernel`: the numba tick on the batch, tick after tick (one compiled call over the simulations, then
+  `Batch.step`). Runs with `compiled=False` (the tests' and benchmarks' tick-by-tick reference), where
+  MuJoCo's library is not found, and for a numba rollout given an inject hook, which sees the batch between
+  ticks.
 
-The policy's parameters are split into their layers once per rollout (`policy.unravel`, vmapped) and
-flattened again inside the jitted tick, where XLA folds the flatten with the policy's own unravel: the
-tick then reads each member's weights in place instead of copying them out of the flat vector (for 256
-members and 5069 parameters, that copy cost more than the network itself). Same values, same bits.
+The public tick-level interface (`episodes`, `initial_qpos`, `reset`, `qpos`, `qvel`, `time`, `kinematics`,
+`initial_carry`, `layers`, `finite`, `jax_tick`, `apply`, `controls`, `step`; `kernel` and `sims` for the
+numba tick) is what `_run_plain` is made of: tests and benchmarks drive rollouts tick by tick through it.
+Arrays are (num_envs, ...), one row per simulation; SI units (m, rad, s, N, N m).
+
+The policy's parameters are split into their layers once per rollout (`layers`) and flattened again inside
+the jitted tick, where XLA folds the flatten with the policy's own unravel: the tick then reads each
+member's weights in place instead of copying them out of the flat vector. Same values, same bits.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import warnings
 from typing import Any, Callable
@@ -64,8 +62,7 @@ class NativeBackend:
     num_envs: int
     num_threads: int = 0
     model: mujoco.MjModel | None = None  # default: the configured Cassie variant with PD servos
-    pipeline: bool = False  # overlap the controller of one half-batch with the physics of the other (see above)
-    tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel` (then `pipeline` is not used)
+    tick: str = "jax"  # 'jax': the jitted task tick; 'numba': `native_kernel`
     compiled: bool = True  # numba tick: whole rollouts in one compiled call (see above); False: tick by tick
 
     def __post_init__(self) -> None:
@@ -99,7 +96,6 @@ class NativeBackend:
         self._tick = jax.jit(tick)
         self._layers = jax.jit(jax.vmap(task.policy.unravel))
         self._result = jax.jit(jax.vmap(task.result))
-        self._worker: concurrent.futures.ThreadPoolExecutor | None = None
         if self.tick not in NATIVE_TICKS:
             raise ValueError(f"native backend: tick must be 'jax' or 'numba', got {self.tick!r}")
         self._kernel = None
@@ -116,16 +112,113 @@ class NativeBackend:
                 self._sims = native_kernel.Simulations(self.model, self.num_envs, functions)
 
     # -----------------------------------------------------------------------------------------
-    def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.batch.bind("site_xpos"), self.batch.bind("subtree_com")
+    # The tick-level interface: a rollout of the batch driven tick by tick (`_run_plain` is made of it).
+    # N = num_envs, P = the policy's parameter count; the batch's arrays are float64.
 
-    def reset(self, initial_qpos: np.ndarray, initial_qvel: np.ndarray | None = None) -> None:
+    def episodes(self, keys: jax.Array) -> episode_lib.Episode:
+        """The episodes (schedules of commands and pushes) of reset keys (N,): a batched Episode of N rows. The
+        same key gives the same episode on every backend."""
+        return self._episodes(keys)
+
+    def initial_qpos(self, episodes: episode_lib.Episode) -> np.ndarray:
+        """(N, nq) float64: the reset poses of a batched Episode (free joint: position m, unit quaternion;
+        joints rad)."""
+        return np.asarray(self._initial_qpos(episodes), np.float64)
+
+    def reset(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
+        """Every simulation of the batch at qpos (N, nq) and qvel (N, nv; m/s, rad/s; default zero), clock 0,
+        zero controls and forces, the forward dynamics computed (kinematics included)."""
         self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
-        self._qpos[:] = initial_qpos
-        self._qvel[:] = 0.0 if initial_qvel is None else initial_qvel
+        self._qpos[:] = qpos
+        self._qvel[:] = 0.0 if qvel is None else qvel
         self._ctrl[:] = 0.0
         self._xfrc[:] = 0.0
         self.batch.forward()
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """(N, nq) the batch's joint positions: a live view (a write changes the simulation's state)."""
+        return self._qpos
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """(N, nv) the batch's joint velocities (m/s, rad/s): a live view."""
+        return self._qvel
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) the batch's simulation clocks (s): a live view."""
+        return self._time
+
+    def kinematics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(site_xpos (N, nsite, 3), subtree_com (N, nbody, 3)) in m, world frame, as the last batch call
+        (reset, step) computed them: read-only arrays that MuJoCo refreshes in place at every call."""
+        return self.batch.bind("site_xpos"), self.batch.bind("subtree_com")
+
+    def initial_carry(self, thetas: np.ndarray, episodes: episode_lib.Episode) -> core.Carry:
+        """The batched task carry of tick 0 (`core.Task.start`) for thetas (N, P) and the episodes, on the robots
+        the batch holds now (call `reset` first)."""
+        return self._start(jnp.asarray(thetas, jnp.float32), episodes, self._qpos, self._qvel, *self.kinematics())
+
+    def layers(self, thetas: np.ndarray) -> Any:
+        """The policy parameters thetas (N, P) split into the policy's layers (a pytree of (N, ...) arrays), as
+        `jax_tick` takes them: split once per rollout."""
+        return self._layers(jnp.asarray(thetas, jnp.float32))
+
+    def finite(self, expected_time: float) -> np.ndarray:
+        """(N,) bool: the simulation's qpos and qvel are finite and its clock reads expected_time (s, within half
+        a physics step; MuJoCo restarts the clock of a simulation it reset after a divergence). False marks the
+        simulation diverged at the next tick, and it is stepped no more."""
+        return (np.isfinite(self._qpos).all(axis=1) & np.isfinite(self._qvel).all(axis=1)
+                & (np.abs(self._time - expected_time) < 0.5 * self.config.env.physics_dt_s))
+
+    def jax_tick(self, tick: int, layers: Any, carry: core.Carry, episodes: episode_lib.Episode,
+                 finite: np.ndarray) -> tuple[core.Carry, jax.Array, jax.Array]:
+        """One control tick of the JAX task (`core.Task.tick`, jitted and vmapped) on the robots the batch holds
+        now, at time tick * control_dt_s: (carry, servo (N, 3, 10) float32, force (N, 3) float32 N). Nothing is
+        written to the batch (see `apply`). layers: from `layers`; finite: from `finite`."""
+        site_xpos, subtree_com = self.kinematics()
+        return self._tick(jnp.asarray(tick), layers, carry, episodes, self._qpos, self._qvel, site_xpos,
+                          subtree_com, finite)
+
+    def apply(self, servo: np.ndarray, force: np.ndarray) -> None:
+        """Writes the controls the simulations hold until the next tick: servo (N, 3, 10), the ctrl of the PD
+        servos (`common.ModelIndex.servo_ids`: rows u0 in N m, -kp in N m/rad, -kd in N m s/rad, one column per
+        motor joint), and force (N, 3), the push on the pelvis (N, world frame, `xfrc_applied[pelvis, :3]`)."""
+        self._ctrl[:, self.index.servo_ids] = servo
+        self._xfrc[:, self.index.layout.pelvis_body, :3] = force
+
+    def controls(self) -> tuple[np.ndarray, np.ndarray]:
+        """(servo (N, 3, 10), force (N, 3)): copies of the controls the batch holds, as `apply` takes them."""
+        return self._ctrl[:, self.index.servo_ids], self._xfrc[:, self.index.layout.pelvis_body, :3].copy()
+
+    def step(self, alive: np.ndarray, expected_time: float, all_alive: bool | None = None) -> float:
+        """Steps the simulations where alive (N,) bool is set for one control period (`substeps` physics steps)
+        and returns the new expected time (s); the others keep the shared clock without being stepped.
+        all_alive: alive.all(), where the caller has it already."""
+        env = self.config.env
+        all_alive = bool(alive.all()) if all_alive is None else all_alive
+        if all_alive:  # the whole batch, as raw physics steps it
+            self.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        else:
+            ids = np.flatnonzero(alive)
+            if ids.size:
+                self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        expected_time += env.substeps * env.physics_dt_s
+        if not all_alive:
+            self._time[~alive] = expected_time  # resting simulations keep the shared clock
+        return expected_time
+
+    @property
+    def kernel(self) -> Any:
+        """The numba tick (`native_kernel.Kernel`) with tick="numba"; None with the JAX tick."""
+        return self._kernel
+
+    @property
+    def sims(self) -> Any:
+        """The simulations the numba tick's compiled rollout steps (`native_kernel.Simulations`, one MjData each,
+        apart from the batch); None with the JAX tick or where MuJoCo's library was not found."""
+        return self._sims
 
     def rollout(self, thetas: np.ndarray, episodes: episode_lib.Episode, num_ticks: int | None = None,
                 recorder: Recorder | None = None, inject: Callable[[int, "NativeBackend"], None] | None = None,
@@ -141,7 +234,7 @@ class NativeBackend:
         num_ticks = env.num_ticks if num_ticks is None else num_ticks
         thetas = jnp.asarray(thetas, jnp.float32)
         if start is None:
-            qpos, qvel, carry, first_tick = np.asarray(self._initial_qpos(episodes), np.float64), None, None, 0
+            qpos, qvel, carry, first_tick = self.initial_qpos(episodes), None, None, 0
         else:
             qpos, qvel, carry, first_tick = start
         ticks = range(first_tick, first_tick + num_ticks)
@@ -152,14 +245,10 @@ class NativeBackend:
             return self._finish(self._run_compiled(thetas, carry, episodes, ticks))
         self.reset(qpos, qvel)
         if carry is None:
-            carry = self._start(thetas, episodes, self._qpos, self._qvel, *self._kinematics())
+            carry = self.initial_carry(thetas, episodes)
         if self._kernel is not None and recorder is None:
             return self._finish(self._run_kernel(thetas, carry, episodes, ticks, inject))
-        layers = self._layers(thetas)
-        if self.pipeline and self.num_envs >= 4 and recorder is None and inject is None:
-            carry = self._run_pipelined(layers, carry, episodes, ticks)
-        else:
-            carry = self._run_plain(layers, carry, episodes, ticks, recorder, inject)
+        carry = self._run_plain(self.layers(thetas), carry, episodes, ticks, recorder, inject)
         return self._finish(jax.tree.map(np.asarray, self._result(carry)))
 
     def run_recorded(self, thetas: np.ndarray, episodes: episode_lib.Episode, num_ticks, capacity: int = 0,
@@ -168,7 +257,7 @@ class NativeBackend:
         with a per-tick `native_kernel.Recording` of up to `capacity` rows per simulation.
 
         thetas: (num_envs, P); episodes: a batched Episode; num_ticks: () or (num_envs,) ints.
-        start: continue from a saved state (a `KernelRun`'s `resume_from`) instead of the episode's reset.
+        start: continue from a saved state (a `KernelRun`'s `end`) instead of the episode's reset.
         Returns the results, the recording (None for capacity 0) and where every simulation ended.
         """
         from hzd_mjx.backends import native_kernel
@@ -177,7 +266,7 @@ class NativeBackend:
             raise RuntimeError("native backend: run_recorded needs tick='numba' with MuJoCo's library found")
         thetas = jnp.asarray(thetas, jnp.float32)
         if start is None:
-            qpos, qvel, first_tick = np.asarray(self._initial_qpos(episodes), np.float64), None, 0
+            qpos, qvel, first_tick = self.initial_qpos(episodes), None, 0
             self._sims.reset(qpos, qvel, self.batch.nthread)
             state = self._kernel.start(thetas, self._start(thetas, episodes, *self._sims.arrays()), episodes)
         else:
@@ -208,67 +297,38 @@ class NativeBackend:
         return result
 
     # -----------------------------------------------------------------------------------------
-    def _finite(self, rows: slice, expected_time: float) -> np.ndarray:
-        """A simulation that went non-finite, or that MuJoCo reset after a divergence (its clock restarts),
-        is marked diverged by the task and stepped no more."""
-        return (np.isfinite(self._qpos[rows]).all(axis=1) & np.isfinite(self._qvel[rows]).all(axis=1)
-                & (np.abs(self._time[rows] - expected_time) < 0.5 * self.config.env.physics_dt_s))
-
-    def _apply(self, rows: slice, servo: np.ndarray, force: np.ndarray) -> None:
-        self._ctrl[rows][:, self.index.servo_ids] = servo
-        self._xfrc[rows, self.index.layout.pelvis_body, :3] = force
-
-    def _step(self, rows: slice, alive: np.ndarray, expected_time: float, all_alive: bool | None = None) -> float:
-        """Steps the live simulations of rows for one control period; returns the new expected time."""
-        env = self.config.env
-        all_alive = bool(alive.all()) if all_alive is None else all_alive
-        if all_alive and rows.start == 0 and rows.stop == self.num_envs:  # the whole batch, as raw physics steps it
-            self.batch.step(nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-        else:
-            ids = rows.start + np.flatnonzero(alive)
-            if ids.size:
-                self.batch.step(ids=ids, nstep=env.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-        expected_time += env.substeps * env.physics_dt_s
-        if not all_alive:
-            self._time[rows][~alive] = expected_time  # resting simulations keep the shared clock
-        return expected_time
-
     def _run_plain(self, layers, carry: core.Carry, episodes, ticks: range, recorder: Recorder | None,
                    inject: Callable[[int, "NativeBackend"], None] | None) -> core.Carry:
-        """The controller on the whole batch, then the physics, tick after tick."""
-        everyone = slice(0, self.num_envs)
+        """The JAX tick on the whole batch, then the physics, tick after tick."""
         expected_time = 0.0
         for tick in ticks:
             if inject is not None:
                 inject(tick, self)
-            finite = self._finite(everyone, expected_time)
-            site_xpos, subtree_com = self._kinematics()
-            carry, servo, force = self._tick(jnp.asarray(tick), layers, carry, episodes, self._qpos, self._qvel,
-                                             site_xpos, subtree_com, finite)
+            finite = self.finite(expected_time)
+            carry, servo, force = self.jax_tick(tick, layers, carry, episodes, finite)
             alive = np.asarray(carry.alive)
             if recorder is not None:
                 recorder(tick, tick * self.config.env.control_dt_s, self.batch, carry)
             if not alive.any():
                 break
-            self._apply(everyone, np.asarray(servo), np.asarray(force))
-            expected_time = self._step(everyone, alive, expected_time)
+            self.apply(np.asarray(servo), np.asarray(force))
+            expected_time = self.step(alive, expected_time)
         return carry
 
     def _run_kernel(self, thetas, carry: core.Carry, episodes, ticks: range,
                     inject: Callable[[int, "NativeBackend"], None] | None) -> core.RolloutResult:
         """The plain loop with `native_kernel`'s tick: it reads the batch's arrays and writes the controls in place."""
-        everyone = slice(0, self.num_envs)
         state = self._kernel.start(thetas, carry, episodes)
         expected_time = 0.0
         for tick in ticks:
             if inject is not None:
                 inject(tick, self)
-            site_xpos, subtree_com = self._kinematics()  # copies, taken after the last step
+            site_xpos, subtree_com = self.kinematics()  # copies, taken after the last step
             alive, num_alive = self._kernel.tick(state, tick, expected_time, self._qpos, self._qvel, self._time,
                                                  site_xpos, subtree_com, self._ctrl, self._xfrc)
             if not num_alive:
                 break
-            expected_time = self._step(everyone, alive, expected_time, num_alive == self.num_envs)
+            expected_time = self.step(alive, expected_time, num_alive == self.num_envs)
         return self._kernel.result(state, self.config.env.substeps)
 
     def _run_compiled(self, thetas, carry: core.Carry, episodes, ticks: range) -> core.RolloutResult:
@@ -280,59 +340,6 @@ class NativeBackend:
         self._kernel.rollout(state, self._sims, ticks.start, len(ticks), env.substeps, env.physics_dt_s,
                              self.batch.nthread)
         return self._kernel.result(state, env.substeps)
-
-    def _run_pipelined(self, layers, carry: core.Carry, episodes, ticks: range) -> core.Carry:
-        """Two half-batches in lockstep: half B's controller runs on the worker thread while half A steps,
-        then A's controller while B steps. Each half sees exactly the plain loop's sequence."""
-        if self._worker is None:
-            self._worker = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hzd-native-tick")
-        middle = self.num_envs // 2
-        halves = [_Half(rows, jax.tree.map(lambda x: x[rows], layers), jax.tree.map(lambda x: x[rows], carry),
-                        jax.tree.map(lambda x: x[rows], episodes))
-                  for rows in (slice(0, middle), slice(middle, self.num_envs))]
-
-        def launch(half: _Half, tick: int) -> concurrent.futures.Future:
-            # Copies of the half's inputs, taken before the other half's step can touch the batch.
-            rows = half.rows
-            site_xpos, subtree_com = self._kinematics()
-            inputs = (np.asarray(self._qpos[rows], np.float32), np.asarray(self._qvel[rows], np.float32),
-                      np.asarray(site_xpos[rows], np.float32), np.asarray(subtree_com[rows], np.float32),
-                      self._finite(rows, half.expected_time))
-            return self._worker.submit(self._tick_to_host, tick, half.layers, half.carry, half.episodes, *inputs)
-
-        def finish(half: _Half, future: concurrent.futures.Future) -> None:
-            half.carry, half.alive, servo, force = future.result()
-            half.ticked = True
-            self._apply(half.rows, servo, force)
-
-        def step(half: _Half) -> None:
-            if half.ticked:
-                half.expected_time = self._step(half.rows, half.alive, half.expected_time)
-
-        first, second = halves
-        ticks = list(ticks)
-        if ticks:
-            finish(first, launch(first, ticks[0]))
-        for i, tick in enumerate(ticks):
-            # A half whose simulations have all ended is neither ticked nor stepped again: its totals are final.
-            pending = launch(second, tick) if second.alive.any() else None
-            step(first)
-            if pending is not None:
-                finish(second, pending)
-            if i + 1 < len(ticks) and first.alive.any():
-                pending = launch(first, ticks[i + 1])
-            else:
-                pending = None
-            step(second)
-            if pending is not None:
-                finish(first, pending)
-            if not (first.alive.any() or second.alive.any()):
-                break
-        return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), first.carry, second.carry)
-
-    def _tick_to_host(self, tick: int, layers, carry: core.Carry, episodes, *inputs) -> tuple[Any, ...]:
-        carry, servo, force = self._tick(jnp.asarray(tick), layers, carry, episodes, *inputs)
-        return carry, np.asarray(carry.alive), np.asarray(servo), np.asarray(force)
 
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
         """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs."""
@@ -372,16 +379,3 @@ class KernelRun:
     result: core.RolloutResult
     recording: Any  # native_kernel.Recording or None
     end: KernelStart  # every simulation where it stopped: its state after the last tick's physics
-
-
-@dataclasses.dataclass
-class _Half:
-    """One half of a pipelined batch: its rows and its rollout state."""
-
-    rows: slice
-    layers: Any
-    carry: core.Carry
-    episodes: episode_lib.Episode
-    alive: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(1, bool))  # until the first tick
-    ticked: bool = False  # has controls from at least one tick
-    expected_time: float = 0.0

@@ -12,15 +12,25 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 DEGREE = 5  # M in Eq. (2)
 NUM_COEFFS = DEGREE + 1
 
 
+def binomials(degree: int) -> np.ndarray:
+    """(degree + 1,) float64: the binomial coefficients degree! / (k! (degree - k)!), k = 0..degree."""
+    return np.array([math.comb(degree, k) for k in range(degree + 1)], np.float64)
+
+
+BINOMIALS = binomials(DEGREE)  # of Eq. (2)
+DERIVATIVE_BINOMIALS = binomials(DEGREE - 1)  # of its derivative, a degree M - 1 curve
+
+
 def _basis(degree: int, tau: jax.Array, dtype: jnp.dtype) -> jax.Array:
     """Bernstein basis b_k(tau), k = 0..degree, along a new last axis."""
     k = jnp.arange(degree + 1, dtype=dtype)
-    binom = jnp.array([math.comb(degree, i) for i in range(degree + 1)], dtype=dtype)
+    binom = jnp.array(binomials(degree), dtype=dtype)
     tau = jnp.asarray(tau, dtype=dtype)[..., None]
     # tau**0 and (1-tau)**0 are 1 even at tau = 0 or 1 (jnp.power(0., 0.) == 1).
     return binom * jnp.power(tau, k) * jnp.power(1.0 - tau, degree - k)

@@ -65,8 +65,7 @@ from hzd_mjx.types import PDTargets, RobotState
 
 _MOTORS = jnp.array(symmetry.MOTOR_IN_JOINTS)
 _NUM_LEG_JOINTS = len(symmetry.LEG_JOINTS)
-# The pitch-plane chain above the foot, within one leg's 7 joints: hip pitch, knee, shin, tarsus.
-_CHAIN = jnp.array([symmetry.LEG_JOINTS.index(j) for j in ("hip-pitch", "knee", "shin", "tarsus")])
+_CHAIN = jnp.array(symmetry.PITCH_CHAIN)  # Eq. (8)'s joints within one leg's 7
 
 
 @struct.dataclass
@@ -205,6 +204,74 @@ def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> C
     )
 
 
+def swap_due(cfg: ControllerConfig, state: ControllerState, robot: RobotState, dt: float) -> jax.Array:
+    """() bool: the step is over at robot.time_s: tau reaches 1 (half a tick early), or with `touchdown_swap`
+    the swing foot is below touchdown_height_m after mid-step."""
+    t_step = cfg.step_time_s
+    elapsed = robot.time_s - state.step_start_time_s
+    swing = 1 - state.stance
+    touchdown = (elapsed > 0.5 * t_step) & (robot.foot_pos[swing, 2] < cfg.touchdown_height_m)
+    return (elapsed >= t_step - 0.5 * dt) | (cfg.touchdown_swap & touchdown)
+
+
+def capture_mid_step(cfg: ControllerConfig, state: ControllerState, tau: jax.Array, kfp: jax.Array,
+                     command: jax.Array) -> ControllerState:
+    """At mid-step (tau = 0.5), once per step: v[k], v[k-1] and the foot-placement offsets, Eqs. (4, 5)."""
+    capture = (tau >= 0.5) & ~state.mid_captured
+    v_mid = state.velocity_sum / state.num_samples
+    v_prev = jnp.where(state.step_count == 0, v_mid, state.mid_velocity)  # no step k-1 before the first
+    v_change = v_mid - v_prev  # v[k] - v[k-1] of the derivative terms
+    if cfg.lateral_derivative == "step_means":  # module docstring: the last two completed steps' means
+        v_change = v_change.at[1].set(state.avg_velocity[1] - state.avg_velocity_prev[1])
+    offset = regulators.foot_placement(kfp, v_mid, v_change, command)
+    return state.replace(
+        mid_velocity=jnp.where(capture, v_mid, state.mid_velocity),
+        mid_velocity_prev=jnp.where(capture, v_prev, state.mid_velocity_prev),
+        foot_offset=jnp.where(capture, offset, state.foot_offset),
+        mid_captured=state.mid_captured | capture,
+    )
+
+
+def joint_targets(cfg: ControllerConfig, state: ControllerState, robot: RobotState, q: jax.Array, rpy: jax.Array,
+                  rates: jax.Array, tau: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Eqs. (2, 4, 5, 8): (q_des, dq_des) (10,): the Bezier curves on the legs of this stance, the swing ankle
+    level, the stance ankle held (its target is ignored: kp = kd = 0), the foot-placement offsets ramped in."""
+    t_step = cfg.step_time_s
+    stance, swing = state.stance, 1 - state.stance
+    alpha = bezier_coefficients(state)
+    role_q = bezier(alpha, tau)
+    role_dq = bezier_derivative(alpha, tau) / t_step
+    swing_leg = swing * _NUM_LEG_JOINTS
+    foot_q, foot_dq = regulators.swing_ankle_target(
+        rpy[1], rates[1], robot.joint_q[swing_leg + _CHAIN], robot.joint_dq[swing_leg + _CHAIN], cfg.ankle_offset_rad
+    )
+    stance_foot = symmetry.leg_motor_index(stance, symmetry.FOOT)
+    feet_q = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_q, q[stance_foot]]), jnp.stack([q[stance_foot], foot_q]))
+    feet_dq = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_dq, 0.0]), jnp.stack([0.0, foot_dq]))
+    q_des = symmetry.role_to_joints(role_q, stance, feet_q)
+    dq_des = symmetry.role_to_joints(role_dq, stance, feet_dq)
+    weight, dweight_dtau = regulators.placement_ramp(tau, cfg.foot_placement_ramp)
+    placement_joints = _placement_joints(swing)
+    q_des = q_des.at[placement_joints].add(weight * state.foot_offset)
+    dq_des = dq_des.at[placement_joints].add(dweight_dtau / t_step * state.foot_offset)
+    return q_des, dq_des
+
+
+def gains(cfg: ControllerConfig, stance: jax.Array, params: ControllerParams, q: jax.Array, rpy: jax.Array,
+          rates: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Eqs. (6, 7) and the PD gains: (kp, kd, tau_ff) (10,), the stance ankle passive, the torso torques on the
+    stance hip roll and pitch."""
+    torso = regulators.torso_torques(params.kt, rpy, rates)
+    torso_joints = jnp.stack(
+        [symmetry.leg_motor_index(stance, symmetry.HIP_ROLL), symmetry.leg_motor_index(stance, symmetry.HIP_PITCH)]
+    )
+    tau_ff = jnp.zeros_like(q).at[torso_joints].set(torso)
+    stance_foot = symmetry.leg_motor_index(stance, symmetry.FOOT)
+    kp = jnp.tile(jnp.asarray(cfg.kp, q.dtype), 2).at[stance_foot].set(0.0)
+    kd = jnp.tile(params.kd.astype(q.dtype), 2).at[stance_foot].set(0.0)
+    return kp, kd, tau_ff
+
+
 def tick(
     cfg: ControllerConfig,
     policy: policy_lib.Policy,
@@ -222,76 +289,27 @@ def tick(
     q, dq = _motor(robot)
     rpy, rates, velocity = _orientation(robot)
     command = jnp.asarray(command, velocity.dtype)
-    t_step = cfg.step_time_s
 
     # 1. Swap legs when the step is over.
-    elapsed = robot.time_s - state.step_start_time_s
-    swing = 1 - state.stance
-    touchdown = (elapsed > 0.5 * t_step) & (robot.foot_pos[swing, 2] < cfg.touchdown_height_m)
-    swap = (elapsed >= t_step - 0.5 * dt) | (cfg.touchdown_swap & touchdown)
+    swap = swap_due(cfg, state, robot, dt)
     swapped = _swap(cfg, state, robot)
     state = jax.tree.map(lambda a, b: jnp.where(swap, a, b), swapped, state)
-    stance, swing = state.stance, 1 - state.stance
     tau = phase(cfg, state, robot.time_s)
-
     state = state.replace(
         velocity_sum=state.velocity_sum + velocity,
         error_sum=state.error_sum + (velocity - command),
         num_samples=state.num_samples + 1.0,
     )
-
     # 2. The policy, every tick.
     outputs = policy.apply(theta, observation(policy.cfg, state, robot, command))
     params = decode(outputs, cfg)
     state = state.replace(params=params)
-
     # 3. Mid-step velocity v[k] and the foot-placement offsets, Eqs. (4, 5).
-    capture = (tau >= 0.5) & ~state.mid_captured
-    v_mid = state.velocity_sum / state.num_samples
-    v_prev = jnp.where(state.step_count == 0, v_mid, state.mid_velocity)  # no step k-1 before the first
-    v_change = v_mid - v_prev  # v[k] - v[k-1] of the derivative terms
-    if cfg.lateral_derivative == "step_means":  # module docstring: the last two completed steps' means
-        v_change = v_change.at[1].set(state.avg_velocity[1] - state.avg_velocity_prev[1])
-    offset = regulators.foot_placement(params.kfp, v_mid, v_change, command)
-    state = state.replace(
-        mid_velocity=jnp.where(capture, v_mid, state.mid_velocity),
-        mid_velocity_prev=jnp.where(capture, v_prev, state.mid_velocity_prev),
-        foot_offset=jnp.where(capture, offset, state.foot_offset),
-        mid_captured=state.mid_captured | capture,
-    )
-
-    # 4. Targets. Bezier virtual constraints, Eq. (2), in role coordinates.
-    alpha = bezier_coefficients(state)
-    role_q = bezier(alpha, tau)
-    role_dq = bezier_derivative(alpha, tau) / t_step
-    # Eq. (8): swing ankle level; the stance ankle is passive (its target is ignored: kp = kd = 0).
-    swing_leg = swing * _NUM_LEG_JOINTS
-    foot_q, foot_dq = regulators.swing_ankle_target(
-        rpy[1], rates[1], robot.joint_q[swing_leg + _CHAIN], robot.joint_dq[swing_leg + _CHAIN], cfg.ankle_offset_rad
-    )
-    stance_foot = symmetry.leg_motor_index(stance, symmetry.FOOT)
-    feet_q = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_q, q[stance_foot]]), jnp.stack([q[stance_foot], foot_q]))
-    feet_dq = jnp.where(swing == symmetry.LEFT, jnp.stack([foot_dq, 0.0]), jnp.stack([0.0, foot_dq]))
-    q_des = symmetry.role_to_joints(role_q, stance, feet_q)
-    dq_des = symmetry.role_to_joints(role_dq, stance, feet_dq)
-
-    # Eqs. (4, 5): foot-placement offsets on the swing hip pitch and roll, ramped in after mid-step.
-    weight, dweight_dtau = regulators.placement_ramp(tau, cfg.foot_placement_ramp)
-    placement_joints = _placement_joints(swing)
-    q_des = q_des.at[placement_joints].add(weight * state.foot_offset)
-    dq_des = dq_des.at[placement_joints].add(dweight_dtau / t_step * state.foot_offset)
-
-    # Eqs. (6, 7): torso regulation, feed-forward on the stance hip roll and pitch.
-    torso = regulators.torso_torques(params.kt, rpy, rates)
-    torso_joints = jnp.stack(
-        [symmetry.leg_motor_index(stance, symmetry.HIP_ROLL), symmetry.leg_motor_index(stance, symmetry.HIP_PITCH)]
-    )
-    tau_ff = jnp.zeros_like(q).at[torso_joints].set(torso)
-
-    kp = jnp.tile(jnp.asarray(cfg.kp, q.dtype), 2).at[stance_foot].set(0.0)
-    kd = jnp.tile(params.kd.astype(q.dtype), 2).at[stance_foot].set(0.0)
-    targets = PDTargets(q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff)
-    return state, targets
+    state = capture_mid_step(cfg, state, tau, params.kfp, command)
+    # 4. Targets: Bezier virtual constraints (Eq. 2) in role coordinates, the ankles, foot placement, torso.
+    q_des, dq_des = joint_targets(cfg, state, robot, q, rpy, rates, tau)
+    kp, kd, tau_ff = gains(cfg, state.stance, params, q, rpy, rates)
+    return state, PDTargets(q_des=q_des, dq_des=dq_des, kp=kp, kd=kd, tau_ff=tau_ff)
 
 
 def make_tick_fn(cfg: ControllerConfig, policy: policy_lib.Policy, dt: float) -> Any:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+MIN_COS_PITCH = 0.05  # rpy_rates keeps cos(pitch) at least this
+
 
 def quat_to_rpy(quat: jax.Array) -> jax.Array:
     """Unit quaternion (w, x, y, z) -> ZYX Euler angles (roll phi, pitch theta, yaw psi), rad (3,).
@@ -21,11 +23,11 @@ def quat_to_rpy(quat: jax.Array) -> jax.Array:
 def rpy_rates(rpy: jax.Array, angvel_local: jax.Array) -> jax.Array:
     """ZYX Euler angle rates (3,) from the body-frame angular velocity (3,), rad/s.
 
-    Singular at |pitch| = 90 deg; cos(pitch) is kept >= 0.05 (the task ends long before).
+    Singular at |pitch| = 90 deg; cos(pitch) is kept >= MIN_COS_PITCH (the task ends long before).
     """
     roll, pitch = rpy[0], rpy[1]
     wx, wy, wz = angvel_local[0], angvel_local[1], angvel_local[2]
-    cos_pitch = jnp.maximum(jnp.cos(pitch), 0.05)
+    cos_pitch = jnp.maximum(jnp.cos(pitch), MIN_COS_PITCH)
     s = wy * jnp.sin(roll) + wz * jnp.cos(roll)
     roll_rate = wx + s * jnp.sin(pitch) / cos_pitch
     pitch_rate = wy * jnp.cos(roll) - wz * jnp.sin(roll)

@@ -24,6 +24,11 @@ NUM_FREE_COEFFS = 4  # alpha[1..4]; alpha[0] from the step-start posture, alpha[
 NUM_ALPHA_OUTPUTS = symmetry.NUM_ROLE * NUM_FREE_COEFFS  # 32
 NUM_KD, NUM_KFP, NUM_KT = symmetry.NUM_LEG_MOTORS, 4, 4
 NUM_OUTPUTS = NUM_ALPHA_OUTPUTS + NUM_KD + NUM_KFP + NUM_KT  # 45
+# Where each part lies in the outputs (the layout above).
+ALPHA_FREE = slice(0, NUM_ALPHA_OUTPUTS)
+KD = slice(ALPHA_FREE.stop, ALPHA_FREE.stop + NUM_KD)
+KFP = slice(KD.stop, KD.stop + NUM_KFP)
+KT = slice(KFP.stop, KFP.stop + NUM_KT)
 
 
 @struct.dataclass
@@ -52,10 +57,9 @@ def decode(outputs: jax.Array, cfg: ControllerConfig) -> ControllerParams:
     low, high = output_bounds(cfg)
     low, high = jnp.asarray(low, outputs.dtype), jnp.asarray(high, outputs.dtype)
     values = low + outputs * (high - low)
-    a, b, c = NUM_ALPHA_OUTPUTS, NUM_ALPHA_OUTPUTS + NUM_KD, NUM_ALPHA_OUTPUTS + NUM_KD + NUM_KFP
     return ControllerParams(
-        alpha_free=values[..., :a].reshape(*values.shape[:-1], symmetry.NUM_ROLE, NUM_FREE_COEFFS),
-        kd=values[..., a:b],
-        kfp=values[..., b:c],
-        kt=values[..., c:],
+        alpha_free=values[..., ALPHA_FREE].reshape(*values.shape[:-1], symmetry.NUM_ROLE, NUM_FREE_COEFFS),
+        kd=values[..., KD],
+        kfp=values[..., KFP],
+        kt=values[..., KT],
     )

@@ -36,8 +36,12 @@ HIP_ROLL, HIP_YAW, HIP_PITCH, KNEE, FOOT = range(NUM_LEG_MOTORS)  # index within
 SHIN, TARSUS = LEG_JOINTS.index("shin"), LEG_JOINTS.index("tarsus")  # index within one leg's 7 joints
 # Sign of each leg motor joint under the mirror: roll and yaw flip.
 MIRROR_SIGNS = np.array([-1.0, -1.0, 1.0, 1.0, 1.0])
-NUM_ROLE = 8  # Bezier-driven joints: 4 per leg (not the feet)
-ROLE_NAMES = tuple(f"{role}-{j}" for role in ("stance", "swing") for j in LEG_MOTOR_JOINTS[:4])
+NUM_ROLE_PER_LEG = 4  # Bezier-driven joints per leg: the first 4 leg motors (not the foot)
+NUM_ROLE = 2 * NUM_ROLE_PER_LEG  # role r: leg role r // NUM_ROLE_PER_LEG (0 stance, 1 swing), joint r % NUM_ROLE_PER_LEG
+STANCE_ROLES, SWING_ROLES = slice(0, NUM_ROLE_PER_LEG), slice(NUM_ROLE_PER_LEG, NUM_ROLE)
+ROLE_NAMES = tuple(f"{role}-{j}" for role in ("stance", "swing") for j in LEG_MOTOR_JOINTS[:NUM_ROLE_PER_LEG])
+# The pitch-plane chain above the foot within one leg's 7 joints (Eq. 8): hip pitch, knee, shin, tarsus.
+PITCH_CHAIN = tuple(LEG_JOINTS.index(j) for j in ("hip-pitch", "knee", "shin", "tarsus"))
 
 
 def mirror_matrix() -> np.ndarray:
@@ -70,7 +74,7 @@ def _as_right_stance(q: jax.Array, stance: jax.Array) -> jax.Array:
 def joints_to_role(q: jax.Array, stance: jax.Array) -> jax.Array:
     """Motor joints (10,) -> role coordinates (8,) for stance side `stance` (LEFT or RIGHT)."""
     qr = _as_right_stance(q, stance)
-    right, left = qr[NUM_LEG_MOTORS : NUM_LEG_MOTORS + 4], qr[:4]
+    right, left = qr[NUM_LEG_MOTORS : NUM_LEG_MOTORS + NUM_ROLE_PER_LEG], qr[:NUM_ROLE_PER_LEG]
     return jnp.concatenate([right, left])
 
 
@@ -80,7 +84,7 @@ def role_to_joints(role: jax.Array, stance: jax.Array, feet: jax.Array) -> jax.A
     dtype = role.dtype
     zero = jnp.zeros((1,), dtype)
     # In the right-stance frame: left leg = swing roles, right leg = stance roles.
-    qr = jnp.concatenate([role[4:8], zero, role[0:4], zero])
+    qr = jnp.concatenate([role[SWING_ROLES], zero, role[STANCE_ROLES], zero])
     q = _as_right_stance(qr, stance)  # T is its own inverse
     foot_index = jnp.array([FOOT, NUM_LEG_MOTORS + FOOT])
     return q.at[foot_index].set(feet.astype(dtype))
@@ -89,5 +93,5 @@ def role_to_joints(role: jax.Array, stance: jax.Array, feet: jax.Array) -> jax.A
 def swap_roles(role: jax.Array) -> jax.Array:
     """The role coordinates of the same physical posture after the legs swap roles: [st, sw] ->
     [F sw, F st], F flipping hip roll and yaw (the mirror seen in role coordinates)."""
-    flip = jnp.asarray(MIRROR_SIGNS[:4], role.dtype)
-    return jnp.concatenate([flip * role[4:8], flip * role[0:4]])
+    flip = jnp.asarray(MIRROR_SIGNS[:NUM_ROLE_PER_LEG], role.dtype)
+    return jnp.concatenate([flip * role[SWING_ROLES], flip * role[STANCE_ROLES]])

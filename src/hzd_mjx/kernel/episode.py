@@ -1,0 +1,62 @@
+"""`task/episode.py` compiled: the command and push schedules of a rollout."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+
+class Schedules(NamedTuple):
+    """An `Episode`'s schedules as float64 arrays: one rollout's (below), or a batch's with a leading (N,)."""
+
+    command_t_s: np.ndarray  # (S,) start of each command segment, s
+    command: np.ndarray  # (S, 2) desired heading-frame (vx, vy), m/s
+    push_t_s: np.ndarray  # (K,) start of each push, s
+    push_duration_s: np.ndarray  # (K,) s
+    push_force_N: np.ndarray  # (K, 3) world-frame force on the pelvis, N
+
+
+def schedules(episodes) -> Schedules:
+    """The batched schedules (N, ...) of a batched `episode.Episode`, float64, C-contiguous."""
+    return Schedules(*(np.ascontiguousarray(np.asarray(x, np.float64)) for x in (
+        episodes.command_t_s, episodes.command, episodes.push_t_s, episodes.push_duration_s, episodes.push_force_N)))
+
+
+@numba.njit(cache=True, inline="always")
+def row(batch, b):
+    """Simulation b's `Schedules` of batched ones."""
+    return Schedules(batch.command_t_s[b], batch.command[b], batch.push_t_s[b], batch.push_duration_s[b],
+                     batch.push_force_N[b])
+
+
+@numba.njit(cache=True, inline="always")
+def command_segment(command_t_s, t):
+    """`episode.command_at`'s row: the index of the command segment in force at t (callable from Python too)."""
+    segment = -1
+    for k in range(command_t_s.shape[0]):
+        if command_t_s[k] <= t:
+            segment += 1
+    return min(max(segment, 0), command_t_s.shape[0] - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def command_at(episode, t):
+    """`episode.command_at`: the command (vx, vy) in force at t."""
+    segment = command_segment(episode.command_t_s, t)
+    return episode.command[segment, 0], episode.command[segment, 1]
+
+
+@numba.njit(cache=True, inline="always")
+def push_force_at(episode, t, out):
+    """`episode.push_force_at`: the sum (3,) of the pushes active at t, N, into out. A push ends at its
+    start plus duration in float32, as the JAX tick computes it."""
+    start, duration, force = episode.push_t_s, episode.push_duration_s, episode.push_force_N
+    for j in range(out.shape[0]):
+        out[j] = 0.0
+    for k in range(start.shape[0]):
+        end = np.float64(np.float32(start[k]) + np.float32(duration[k]))
+        if t >= start[k] and t < end:
+            for j in range(out.shape[0]):
+                out[j] += force[k, j]
