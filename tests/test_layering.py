@@ -28,25 +28,25 @@ def _module_name(path: pathlib.Path) -> str:
     return ".".join(parts)
 
 
+def _is_module(name: str) -> bool:
+    """name (dotted, from hzd_mjx) is a module or subpackage of the source tree, not a name inside one."""
+    path = SRC.parent / name.replace(".", "/")
+    return path.with_suffix(".py").exists() or path.is_dir()
+
+
 def _module_level_imports(path: pathlib.Path) -> set[str]:
-    """hzd_mjx modules imported by top-level statements of path (not inside functions or classes)."""
-    tree = ast.parse(path.read_text())
-    package = _module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else _module_name(path)
+    """hzd_mjx modules imported by top-level statements of path (not inside functions or classes).
+
+    The project imports absolutely; a relative import fails here rather than going unseen."""
     found = set()
-    for node in tree.body:
+    for node in ast.parse(path.read_text()).body:
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names if alias.name.startswith("hzd_mjx")}
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                module = ".".join(base + ([node.module] if node.module else []))
-            else:
-                module = node.module or ""
-            if module.startswith("hzd_mjx"):
-                found.add(module)
-                found |= {f"{module}.{alias.name}" for alias in node.names
-                          if (SRC.parent / f"{module}.{alias.name}".replace(".", "/")).with_suffix(".py").exists()
-                          or (SRC.parent / f"{module}.{alias.name}".replace(".", "/")).is_dir()}
+            assert not node.level, f"{path}:{node.lineno}: a relative import"
+            if node.module.startswith("hzd_mjx"):
+                found.add(node.module)
+                found |= {f"{node.module}.{alias.name}" for alias in node.names if _is_module(f"{node.module}.{alias.name}")}
     return found
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from hzd_mjx import config as config_lib
 from hzd_mjx.backends import native_kernel
+from hzd_mjx.kernel.state import F, I, R
 from hzd_mjx.backends.native import NativeBackend
 from hzd_mjx.task import core
 
@@ -79,10 +80,10 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
         # A robot that has ended keeps its totals; the JAX tick still advances its controller, which nothing
         # reads, and the kernel does not: compare the controller state of the robots that were alive.
         was = np.asarray(carry.alive)
-        totals = [native_kernel.I_ALIVE, native_kernel.I_NUM_TICKS, native_kernel.I_DIVERGED]
+        totals = [I.alive, I.num_ticks, I.diverged]
         np.testing.assert_array_equal(state.ist[:, totals], ist[:, totals], err_msg=f"{name}: totals at tick {tick}")
         np.testing.assert_array_equal(state.ist[was], ist[was], err_msg=f"{name}: int state at tick {tick}")
-        np.testing.assert_allclose(state.fs[:, native_kernel.F_TOTAL:], fs[:, native_kernel.F_TOTAL:], rtol=2e-4,
+        np.testing.assert_allclose(state.fs[:, F.total:], fs[:, F.total:], rtol=2e-4,
                                    atol=2e-4, err_msg=f"{name}: reward totals at tick {tick}")
         np.testing.assert_allclose(state.fs[was], fs[was], rtol=2e-4, atol=2e-4,
                                    err_msg=f"{name}: float state at tick {tick}")
@@ -93,8 +94,8 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
                                        err_msg=f"{name}: servo row {row} at tick {tick}")
         np.testing.assert_allclose(xfrc[:, ref.index.layout.pelvis_body, :3], force, rtol=1e-6, atol=1e-6)
         before = _expected(carry)[1]
-        swaps += int((ist[:, native_kernel.I_STEP_COUNT] > before[:, native_kernel.I_STEP_COUNT]).sum())
-        captures += int((ist[:, native_kernel.I_MID_CAPTURED] > before[:, native_kernel.I_MID_CAPTURED]).sum())
+        swaps += int((ist[:, I.step_count] > before[:, I.step_count]).sum())
+        captures += int((ist[:, I.mid_captured] > before[:, I.mid_captured]).sum())
         falls += int((np.asarray(carry.alive) & ~np.asarray(new_carry.alive)).sum())
         carry = new_carry
         if not alive.any():
@@ -294,7 +295,7 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     np.testing.assert_array_equal(recorded.result.total_return[full], whole.total_return[full])
     record, nq = recorded.recording, numba_backend.model.nq
     ticks_alive = recorded.result.length_steps // config.env.substeps
-    fell = record.ticks[np.arange(NUM_ENVS), np.maximum(record.length - 1, 0), native_kernel.R_ALIVE] == 0
+    fell = record.ticks[np.arange(NUM_ENVS), np.maximum(record.length - 1, 0), R.alive] == 0
     np.testing.assert_array_equal(record.length, np.where(fell, ticks_alive + 1, limits))
     np.testing.assert_array_equal(record.length <= limits, True)
     np.testing.assert_allclose(record.state[:, 0, :nq], ref.initial_qpos(episodes), atol=1e-6)
@@ -308,7 +309,7 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
     for b in walked:  # the continuation restarts MuJoCo's solver warm start (mj_resetData), so not to the bit
         np.testing.assert_array_equal(rest.recording.state[b, 0], record.state[b, 30])
         np.testing.assert_allclose(rest.recording.state[b, :20], record.state[b, 30:50], atol=1e-6)
-        np.testing.assert_array_equal(rest.recording.ticks[b, :20, :native_kernel.R_FORCE],
-                                      record.ticks[b, 30:50, :native_kernel.R_FORCE])
-    commands = record.ticks[0, :record.length[0], native_kernel.R_COMMAND:native_kernel.R_COMMAND + 2]
+        np.testing.assert_array_equal(rest.recording.ticks[b, :20, :R.force],
+                                      record.ticks[b, 30:50, :R.force])
+    commands = record.ticks[0, :record.length[0], R.command:R.command + 2]
     assert set(map(tuple, commands.astype(np.float32))) <= set(map(tuple, np.asarray(episodes.command[0])))

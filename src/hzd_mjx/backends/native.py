@@ -361,8 +361,8 @@ class KernelStart:
 
     qpos: np.ndarray  # (N, nq)
     qvel: np.ndarray  # (N, nv)
-    fs: np.ndarray  # (N, native_kernel.F_SIZE) the controller's float state
-    ist: np.ndarray  # (N, native_kernel.I_SIZE) its int state
+    fs: np.ndarray  # (N, FLOAT.size) the controller's float state
+    ist: np.ndarray  # (N, INT.size) its int state
     tick: Any  # the next tick's index (a robot that fell stays where it fell): an int, or (N,) ints where
     #            the simulations were given different numbers of ticks
 

@@ -9,8 +9,8 @@ MuJoCo stepped from compiled code.
 - `Kernel.tick` (`_tick`) runs one tick of every simulation on a `mujoco.batch.Batch`'s arrays (the
   backend's tick-by-tick loop: test hooks, no MuJoCo library found; `play.session`).
 The two loops agree with each other to the bit, and with the JAX tick to float32 rounding
-(tests/test_native_kernel.py). The controller state lives in two packed arrays per batch, fs (N, F_SIZE)
-and ist (N, I_SIZE), whose columns are `kernel.state`'s fields; `pack_carry` and `unpack_result` convert
+(tests/test_native_kernel.py). The controller state lives in two packed arrays per batch, fs (N, FLOAT.size)
+and ist (N, INT.size), whose columns are `kernel.state`'s fields; `pack_carry` and `unpack_result` convert
 from and to the JAX task's structs. docs/native_kernel.md has the design notes.
 """
 
@@ -40,23 +40,9 @@ from hzd_mjx.kernel import core as kernel_core  # noqa: E402
 from hzd_mjx.kernel import episode as kernel_episode  # noqa: E402
 from hzd_mjx.kernel.core import KernelSpec, Sim, make_spec, tick_time  # noqa: E402, F401 (the backend's names)
 from hzd_mjx.kernel.episode import Schedules, command_at, command_segment  # noqa: E402, F401
-from hzd_mjx.kernel.state import FLOAT, INT, RECORD, SCRATCH  # noqa: E402
+from hzd_mjx.kernel.state import FLOAT, INT, RECORD, R_COLUMNS, SCRATCH, F, I, R  # noqa: E402
 from hzd_mjx.task import core  # noqa: E402
 
-# The packed rows' columns under the names evaluate/, play/ and the tests read (kernel.state's tables).
-F_SIZE, I_SIZE = FLOAT.size, INT.size
-_F = FLOAT.at
-F_STEP_START_T, F_START_Q, F_MIRROR_Q = _F.step_start_time_s, _F.step_start_q, _F.step_mirror_q
-F_VSUM, F_ESUM, F_NSAMPLES = _F.velocity_sum, _F.error_sum, _F.num_samples
-F_AVG_V, F_AVG_E, F_AVG_V_PREV = _F.avg_velocity, _F.avg_error, _F.avg_velocity_prev
-F_MID_V, F_MID_V_PREV, F_FOOT_OFFSET = _F.mid_velocity, _F.mid_velocity_prev, _F.foot_offset
-F_TOTAL, F_TERMS = _F.total, _F.terms
-_I = INT.at
-I_STANCE, I_STEP_COUNT, I_MID_CAPTURED = _I.stance, _I.step_count, _I.mid_captured
-I_ALIVE, I_NUM_TICKS, I_DIVERGED = _I.alive, _I.num_ticks, _I.diverged
-_R, _RC = RECORD.at, RECORD.columns  # a recording's per-tick controller row (`Recording.ticks`)
-R_ALIVE, R_STANCE, R_STEP_START_T, R_FORCE, R_COMMAND = _R.alive, _R.stance, _R.step_start_time_s, _R.force, _R.command
-R_SIZE = RECORD.size
 _CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerState))
 
 
@@ -65,7 +51,7 @@ _CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerStat
 
 
 def pack_carry(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
-    """A batched `core.Carry` -> (float state (N, F_SIZE) float64, int state (N, I_SIZE) int64)."""
+    """A batched `core.Carry` -> (float state (N, FLOAT.size) float64, int state (N, INT.size) int64)."""
     n = np.asarray(carry.alive).shape[0]
     fs, ist = np.zeros((n, FLOAT.size)), np.zeros((n, INT.size), np.int64)
     for rows, table, dtype in ((fs, FLOAT, np.float64), (ist, INT, np.int64)):
@@ -77,11 +63,11 @@ def pack_carry(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
 
 def unpack_result(fs: np.ndarray, ist: np.ndarray, substeps: int) -> core.RolloutResult:
     """`core.Task.result` of the packed state, as NumPy arrays."""
-    diverged = ist[:, I_DIVERGED].astype(bool)
-    num_ticks = ist[:, I_NUM_TICKS].astype(np.int32)
+    diverged = ist[:, I.diverged].astype(bool)
+    num_ticks = ist[:, I.num_ticks].astype(np.int32)
     ticks = np.maximum(num_ticks, 1).astype(np.float32)
     return core.RolloutResult(
-        total_return=np.where(diverged, core.WORST_RETURN, fs[:, F_TOTAL]).astype(np.float32),
+        total_return=np.where(diverged, core.WORST_RETURN, fs[:, F.total]).astype(np.float32),
         length_steps=(num_ticks * substeps).astype(np.int32),
         terms=(fs[:, FLOAT["terms"]] / ticks[:, None]).astype(np.float32),
         diverged=diverged,
@@ -96,8 +82,8 @@ class RolloutState:
     """One rollout's arrays in the kernel's layout."""
 
     thetas: np.ndarray  # (N, P) float32
-    fs: np.ndarray  # (N, F_SIZE) float64
-    ist: np.ndarray  # (N, I_SIZE) int64
+    fs: np.ndarray  # (N, FLOAT.size) float64
+    ist: np.ndarray  # (N, INT.size) int64
     episode: tuple[np.ndarray, ...]  # `episode_arrays` (any 5-tuple of its arrays in its order)
 
 
@@ -107,12 +93,12 @@ class Recording(NamedTuple):
     the controller read (before that tick's physics) and what the tick decided (`RECORD`'s fields)."""
 
     state: np.ndarray  # (N, T, nq + nv) float64: qpos then qvel
-    ticks: np.ndarray  # (N, T, R_SIZE) float64
+    ticks: np.ndarray  # (N, T, RECORD.size) float64
     length: np.ndarray  # (N,) int64 rows written
 
     @classmethod
     def empty(cls, num_envs: int, capacity: int, state_size: int) -> "Recording":
-        return cls(np.zeros((num_envs, capacity, state_size)), np.zeros((num_envs, capacity, R_SIZE)),
+        return cls(np.zeros((num_envs, capacity, state_size)), np.zeros((num_envs, capacity, RECORD.size)),
                    np.zeros(num_envs, np.int64))
 
 
@@ -360,11 +346,11 @@ def _record(tick, sim, row, ist, schedules, cfg, state_out, ticks_out):
     nq = sim.qpos.shape[0]
     state_out[:nq] = sim.qpos
     state_out[nq:nq + sim.qvel.shape[0]] = sim.qvel
-    ticks_out[_R.alive] = ist[_I.alive]
-    ticks_out[_R.stance] = ist[_I.stance]
-    ticks_out[_R.step_start_time_s] = row[_F.step_start_time_s]
-    ticks_out[_RC.force] = sim.xfrc[cfg.pelvis_body, :3]
-    ticks_out[_R.command], ticks_out[_R.command + 1] = command_at(schedules, tick_time(tick, cfg.control_dt_s))
+    ticks_out[R.alive] = ist[I.alive]
+    ticks_out[R.stance] = ist[I.stance]
+    ticks_out[R.step_start_time_s] = row[F.step_start_time_s]
+    ticks_out[R_COLUMNS.force] = sim.xfrc[cfg.pelvis_body, :3]
+    ticks_out[R.command], ticks_out[R.command + 1] = command_at(schedules, tick_time(tick, cfg.control_dt_s))
 
 
 @numba.njit(cache=True, parallel=True)

@@ -68,7 +68,7 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
     uniform, onset uniform over the stride after settle_s). config: an evaluation config (`eval_config`)."""
     from hzd_mjx.evaluate import runner
 
-    from hzd_mjx.backends import native_kernel as kernel
+    from hzd_mjx.kernel.state import R
 
     rng = np.random.default_rng(seed)
     stride_s = 2 * config.controller.step_time_s
@@ -88,8 +88,8 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
     record, nq, dt = run.recording, backend.model.nq, config.env.control_dt_s
     reference_ticks = record.ticks[0, :record.length[0]]
     t = np.arange(len(reference_ticks)) * dt
-    sections = np.flatnonzero((reference_ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
-                              & (np.abs(t - reference_ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt)
+    sections = np.flatnonzero((reference_ticks[:, R.stance] == symmetry.RIGHT)
+                              & (np.abs(t - reference_ticks[:, R.step_start_time_s]) < 0.5 * dt)
                               & (t >= settle_s - 1e-9))
     sections = sections + int(round(phase * config.controller.step_time_s / dt))
     sections = sections[sections < len(reference_ticks)]
@@ -97,7 +97,7 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
     states = np.full((len(chosen), len(sections), len(columns)), np.nan)
     for b in range(len(chosen)):
         for k, tick in enumerate(sections):
-            if tick < record.length[b] and record.ticks[b, tick, kernel.R_ALIVE]:
+            if tick < record.length[b] and record.ticks[b, tick, R.alive]:
                 row = record.state[b, tick]
                 states[b, k] = section_state(row[:nq], row[nq:])[columns]
     yaw = int(np.flatnonzero(columns == 3)[0])  # each run's yaw within half a turn of the reference's

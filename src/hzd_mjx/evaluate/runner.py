@@ -23,7 +23,7 @@ import numpy as np
 import mujoco
 
 from hzd_mjx.backends import common
-from hzd_mjx.backends import native_kernel as kernel
+from hzd_mjx.kernel.state import I, R
 from hzd_mjx.backends.native import NativeBackend
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate.scenarios import Command, Scenario
@@ -158,9 +158,9 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
         state, ticks_b = record.state[b, rows], record.ticks[b, rows]
         t = np.arange(len(state)) * config.env.control_dt_s
         trajectories.append(make_trajectory(
-            backend.index.layout, config, t, state[:, :nq].copy(), state[:, nq:].copy(), ticks_b[:, kernel.R_ALIVE],
-            ticks_b[:, kernel.R_STANCE], ticks_b[:, kernel.R_STEP_START_T],
-            ticks_b[:, kernel.R_COMMAND:kernel.R_COMMAND + 2], ticks_b[:, kernel.R_FORCE:kernel.R_FORCE + 3],
+            backend.index.layout, config, t, state[:, :nq].copy(), state[:, nq:].copy(), ticks_b[:, R.alive],
+            ticks_b[:, R.stance], ticks_b[:, R.step_start_time_s],
+            ticks_b[:, R.command:R.command + 2], ticks_b[:, R.force:R.force + 3],
             record_qpos))
     return trajectories
 
@@ -173,7 +173,7 @@ def survives_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     backend = _backend(config, len(scenarios), model, "numba", num_threads)
     ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
     run = backend.run_recorded(_thetas(theta, len(scenarios)), scenario_episodes(scenarios), ticks)
-    return (run.end.ist[:, kernel.I_ALIVE] != 0) & ~np.asarray(run.result.diverged, bool)
+    return (run.end.ist[:, I.alive] != 0) & ~np.asarray(run.result.diverged, bool)
 
 
 def _thetas(theta: np.ndarray, count: int) -> np.ndarray:
@@ -250,12 +250,12 @@ def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
     run = backend.run_recorded(_thetas(theta, 1), episode, total, capacity=total)
     ticks = run.recording.ticks[0, :int(run.recording.length[0])]
     t = np.arange(len(ticks)) * dt
-    sections = np.flatnonzero((t >= settle_s) & (ticks[:, kernel.R_STANCE] == symmetry.RIGHT)
-                              & (np.abs(t - ticks[:, kernel.R_STEP_START_T]) < 0.5 * dt) & (ticks[:, kernel.R_ALIVE] != 0))
+    sections = np.flatnonzero((t >= settle_s) & (ticks[:, R.stance] == symmetry.RIGHT)
+                              & (np.abs(t - ticks[:, R.step_start_time_s]) < 0.5 * dt) & (ticks[:, R.alive] != 0))
     if not sections.size:
         raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
     section = int(sections[0]) + int(round(phase * config.controller.step_time_s / dt))
-    if section >= len(ticks) or not ticks[section, kernel.R_ALIVE]:
+    if section >= len(ticks) or not ticks[section, R.alive]:
         raise RuntimeError(f"return map: the robot fell before the section after {settle_s} s at {speed} m/s")
     start = backend.run_recorded(_thetas(theta, 1), episode, section).end
     return start, int(round(2 * config.controller.step_time_s / dt))
@@ -299,7 +299,7 @@ def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
         start = base.rows(np.zeros(count, int))
         start = dataclasses.replace(start, qpos=np.stack([q for q, _ in starts]), qvel=np.stack([v for _, v in starts]))
         end = run_from(theta, config, model, speed, start, period_ticks)
-        if not np.all(end.end.ist[:, kernel.I_ALIVE] != 0) or np.any(end.result.diverged):
+        if not np.all(end.end.ist[:, I.alive] != 0) or np.any(end.result.diverged):
             raise RuntimeError("return map: the perturbed gait fell within one stride")
         images = np.stack([reduced_state(q, v) for q, v in zip(end.end.qpos, end.end.qvel)])
         return images if x.ndim == 2 else images[0]

@@ -40,22 +40,17 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from hzd_mjx.backends import native_kernel as kernel
+from hzd_mjx.kernel.state import FLOAT, F, I
 
-# The controller's continuous memory at a section (native_kernel's float state): name -> (offset, size).
-MEMORY_FIELDS: dict[str, tuple[int, int]] = {
-    "step_start_q": (kernel.F_START_Q, 10), "step_mirror_q": (kernel.F_MIRROR_Q, 10),
-    "velocity_sum": (kernel.F_VSUM, 2), "error_sum": (kernel.F_ESUM, 2), "avg_velocity": (kernel.F_AVG_V, 2),
-    "avg_error": (kernel.F_AVG_E, 2), "avg_velocity_prev": (kernel.F_AVG_V_PREV, 2),
-    "mid_velocity": (kernel.F_MID_V, 2), "mid_velocity_prev": (kernel.F_MID_V_PREV, 2),
-    "foot_offset": (kernel.F_FOOT_OFFSET, 2),
-}
+# The controller's continuous memory at a section: fields of the kernel's float state (`kernel.state.FLOAT`).
+MEMORY_FIELDS = ("step_start_q", "step_mirror_q", "velocity_sum", "error_sum", "avg_velocity", "avg_error",
+                 "avg_velocity_prev", "mid_velocity", "mid_velocity_prev", "foot_offset")
 MIN_CONTACT_FORCE_N = 1.0  # a contact point carrying less normal force is not a constraint of the section
 
 
 def memory_index() -> np.ndarray:
     """(km,) the float-state indices of MEMORY_FIELDS, in order."""
-    return np.concatenate([np.arange(offset, offset + size) for offset, size in MEMORY_FIELDS.values()])
+    return np.concatenate([np.arange(FLOAT[name].start, FLOAT[name].stop) for name in MEMORY_FIELDS])
 
 
 def _yaw(quat: np.ndarray) -> float:
@@ -96,8 +91,8 @@ class SectionChart:
         self.qpos0, self.qvel0, self.fs0 = (np.array(a, float) for a in (qpos, qvel, fs))
         self.memory = memory_index() if memory is None else np.asarray(memory, int)
         # The step's velocity sums are charted as the mean velocity they add up to (m/s): / the samples at x*.
-        sums = [kernel.F_VSUM, kernel.F_VSUM + 1, kernel.F_ESUM, kernel.F_ESUM + 1]
-        samples = self.fs0[kernel.F_NSAMPLES] if self.fs0.size > kernel.F_NSAMPLES else 1.0
+        sums = [F.velocity_sum, F.velocity_sum + 1, F.error_sum, F.error_sum + 1]
+        samples = self.fs0[F.num_samples] if self.fs0.size > F.num_samples else 1.0
         self.memory_scale = np.where(np.isin(self.memory, sums), 1.0 / max(samples, 1.0), 1.0)
         if model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
             raise ValueError("section chart: the model's first joint must be the floating base (a free joint)")
@@ -227,12 +222,13 @@ class SectionChart:
 
     def labels(self) -> list[str]:
         kq, kv, _ = self.sizes
-        fields = {offset + i: f"{name}[{i}]" for name, (offset, size) in MEMORY_FIELDS.items() for i in range(size)}
+        fields = {column: f"{name}[{i}]" for name in MEMORY_FIELDS
+                  for i, column in enumerate(range(FLOAT[name].start, FLOAT[name].stop))}
         return ([f"position_{i}" for i in range(kq)] + [f"velocity_{i}" for i in range(kv)]
                 + [fields.get(int(i), f"fs[{i}]") for i in self.memory])
 
     def state(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The section state at chart coordinates z (k,): (qpos (nq,), qvel (nv,), fs (F_SIZE,))."""
+        """The section state at chart coordinates z (k,): (qpos (nq,), qvel (nv,), fs (FLOAT.size,))."""
         kq, kv, _ = self.sizes
         z = np.asarray(z, float)
         qpos = self.qpos0.copy()
@@ -399,7 +395,7 @@ def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, ch
         rows = dataclasses.replace(rows, qpos=np.stack([s[0] for s in states]), qvel=np.stack([s[1] for s in states]),
                                    fs=np.stack([s[2] for s in states]))
         run = runner.run_from(theta, config, model, speed, rows, period_ticks, num_threads)
-        if not np.all(run.end.ist[:, kernel.I_ALIVE] != 0) or np.any(run.result.diverged):
+        if not np.all(run.end.ist[:, I.alive] != 0) or np.any(run.result.diverged):
             raise RuntimeError(f"return map: a perturbed stride fell at {speed} m/s")
         return np.stack([chart.coordinates(q, v, f) for q, v, f in zip(run.end.qpos, run.end.qvel, run.end.fs)])
 

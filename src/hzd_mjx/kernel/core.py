@@ -93,6 +93,10 @@ class KernelSpec(NamedTuple):
     tables: KernelTables
 
 
+def _indices(x) -> np.ndarray:
+    return np.ascontiguousarray(x, np.int64)
+
+
 def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
     """The kernel's constants for `task` on a model with these servo actuator ids (3, 10)."""
     cfg: Config = task.config
@@ -103,7 +107,6 @@ def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
     bias_offset, kernel_offset = policy.layer_offsets(task.policy)
     in_low, in_high = input_ranges(cfg.policy)
     out_low, out_high = output_bounds(ctl)
-    index = lambda x: np.ascontiguousarray(x, np.int64)  # noqa: E731
     config = KernelConfig(
         control_dt_s=float(env.control_dt_s), physics_dt_s=float(env.physics_dt_s),
         max_abs_angle_rad=float(env.max_abs_angle_rad), pelvis_height_low_m=float(env.pelvis_height_range_m[0]),
@@ -119,8 +122,9 @@ def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
             "angvel_scale", "foot_distance_target_m", "foot_distance_scale", "step_velocity_scale", "alive_bonus")},
     )
     tables = KernelTables(
-        joint_qpos=index(layout.joint_qpos), joint_qvel=index(layout.joint_qvel), foot_sites=index(layout.foot_sites),
-        servo_ids=index(servo_ids), torque_limit=np.asarray(layout.motor_torque_limit, np.float64),
+        joint_qpos=_indices(layout.joint_qpos), joint_qvel=_indices(layout.joint_qvel),
+        foot_sites=_indices(layout.foot_sites), servo_ids=_indices(servo_ids),
+        torque_limit=np.asarray(layout.motor_torque_limit, np.float64),
         kp=np.tile(np.asarray(ctl.kp, np.float64), 2), output_low=out_low, output_span=out_high - out_low,
         input_low=in_low, input_span=in_high - in_low,
         layer_sizes=np.array([task.policy.num_inputs, *hidden, task.policy.num_outputs], np.int64),
@@ -188,7 +192,7 @@ def _stop(servo_ids, pelvis, ist, ctrl, xfrc):
 
 @numba.njit(cache=True)
 def tick_one(tick, expected_time, sim_time, spec, theta, row, ist, schedules, sim, w):
-    """One robot's control tick (`task.core.Task.tick`): rows of its state (row (F_SIZE,), ist (I_SIZE,)),
+    """One robot's control tick (`task.core.Task.tick`): rows of its state (row (FLOAT.size,), ist (INT.size,)),
     its `episode.Schedules`, its MuJoCo arrays (`Sim`, the simulation's time sim_time, s, and the clock the
     finite check expects), its scratch row w (`state.SCRATCH.size`). Updates row and ist, writes ctrl and
     the pelvis push into xfrc; returns whether the robot is alive. A robot that ended or diverged is not

@@ -5,8 +5,8 @@ float row (`FLOAT`) and an int row (`INT`); its working memory for one tick is a
 recorded tick is a `RECORD` row.
 Every offset comes from the field lists below, through `Fields`; compiled code reads the frozen tables
 `F` and `I` (a field's first column: `row[F.avg_velocity + 1]`), `F_COLUMNS` and `W` (a field's columns:
-`row[F_COLUMNS.step_start_q]`, `w[W.alpha]`). The float and int fields carry the names of the JAX structs'
-fields (`native_kernel.pack_carry` relies on it).
+`row[F_COLUMNS.step_start_q]`, `w[W.alpha]`); `R` and `R_COLUMNS` likewise for a recorded tick. The float
+and int fields carry the names of the JAX structs' fields (`native_kernel.pack_carry` relies on it).
 """
 
 from __future__ import annotations
@@ -97,3 +97,4 @@ RECORD = Fields("Record", (
 F, F_COLUMNS = FLOAT.at, FLOAT.columns
 I = INT.at  # noqa: E741 (the int row's table, beside F)
 W = SCRATCH.columns
+R, R_COLUMNS = RECORD.at, RECORD.columns

@@ -27,6 +27,7 @@ import mujoco
 
 from hzd_mjx.backends import common
 from hzd_mjx.backends import native_kernel as kernel
+from hzd_mjx.kernel.state import F, I
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate.runner import make_trajectory
 from hzd_mjx.evaluate.scenarios import Scenario
@@ -85,7 +86,7 @@ class Player:
     def step_velocity(self) -> tuple[float, float]:
         """The measured velocity averaged over the last completed step (heading frame, m/s)."""
         row = self.state.fs[0]
-        return float(row[kernel.F_AVG_V]), float(row[kernel.F_AVG_V + 1])
+        return float(row[F.avg_velocity]), float(row[F.avg_velocity + 1])
 
     # -----------------------------------------------------------------------------------------
     def _schedules(self, offset_s: float, command: tuple[float, float]) -> episode_lib.Episode:
@@ -172,9 +173,9 @@ class Player:
         rows, d, fs, ist = self._rows, self.data, self.state.fs[0], self.state.ist[0]
         rows["qpos"].append(d.qpos.copy())
         rows["qvel"].append(d.qvel.copy())
-        rows["alive"].append(ist[kernel.I_ALIVE] != 0)
-        rows["stance"].append(ist[kernel.I_STANCE])
-        rows["step_start"].append(fs[kernel.F_STEP_START_T] + self._offset_s)
+        rows["alive"].append(ist[I.alive] != 0)
+        rows["stance"].append(ist[I.stance])
+        rows["step_start"].append(fs[F.step_start_time_s] + self._offset_s)
         rows["cmd"].append(self.command)
         rows["force"].append(self._push_xfrc[0, self.index.layout.pelvis_body, :3].copy())
 
