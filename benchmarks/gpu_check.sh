@@ -11,7 +11,7 @@
 #   mjx_4096.json   MJX raw and closed loop at 4096
 #   mjx_1024.json   MJX closed loop at 1024
 #   native_256.json the native backend at 256 on this machine's CPU cores, for comparison
-#   latency.json    one robot's control step, JAX on the GPU machine's CPU and the NumPy export
+#   latency.json    one robot's control step, JAX on the GPU machine's CPU and the export (numba)
 # Each MJX measurement is a separate XLA compile (reported as compile_s, never inside a rate).
 set -u
 cd "$(dirname "$0")/.."

@@ -6,7 +6,8 @@
 Paths:
   jax_jit        `hzd.controller.tick` jitted for one robot on the CPU, called from Python with the robot's
                  state as NumPy arrays and the targets copied back to NumPy: what a control loop pays.
-  numpy_export   `hzd_mjx.export` (NumPy and Python floats, no XLA), same inputs and outputs.
+  export         `hzd_mjx.export`: the numba kernel's controller (`kernel.controller.tick_robot`), no XLA,
+                 same inputs and outputs.
 Both run the same sequence of robot states (the standing pose with noise, the clock advancing one
 control tick per call, so the legs swap and the mid-step capture happens on schedule).
 
@@ -33,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: no pinning)")
     parser.add_argument("--config", default=None, help="preset or YAML (default: the package defaults, 1 kHz control)")
-    parser.add_argument("--paths", nargs="+", choices=("jax_jit", "numpy_export"), default=["jax_jit", "numpy_export"])
+    parser.add_argument("--paths", nargs="+", choices=("jax_jit", "export"), default=["jax_jit", "export"])
     parser.add_argument("--json", metavar="FILE", help="write the rows as a JSON list")
     return parser.parse_args(argv)
 
@@ -103,14 +104,14 @@ def make_paths(config, theta, names: list[str]) -> dict:
 
         paths["jax_jit"] = (lambda robot, command: controller.init_state(config.controller, robot, jnp.asarray(command)),
                             jax_step)
-    if "numpy_export" in names:
-        numpy_controller = export.make_controller(config, theta)
+    if "export" in names:
+        host_controller = export.make_controller(config, theta)
 
-        def numpy_step(state, robot, command):
-            state, targets = numpy_controller.tick(state, robot, command)
+        def export_step(state, robot, command):
+            state, targets = host_controller.tick(state, robot, command)
             return state
 
-        paths["numpy_export"] = (numpy_controller.init_state, numpy_step)
+        paths["export"] = (host_controller.init_state, export_step)
     return paths
 
 

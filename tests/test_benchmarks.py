@@ -72,7 +72,7 @@ def test_throughput_episode_steps_config_keeps_the_presets_episode():
 
 def test_latency_writes_rows(tmp_path):
     rows = _run("latency", "--ticks", "50", "--warmup", "5", "--repeats", "1", tmp_path=tmp_path)
-    assert {row["path"] for row in rows} == {"jax_jit", "numpy_export"}
+    assert {row["path"] for row in rows} == {"jax_jit", "export"}
     for row in rows:
         assert {"path", "device", "batch", "median_us", "p99_us", "max_us"} <= set(row)
         _positive(row, ("median_us", "mean_us", "p99_us", "max_us"))

@@ -15,6 +15,7 @@ import mujoco
 from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.evaluate import cli, runner, suite
 from hzd_mjx.evaluate.scenarios import Command, Push, Scenario
+from hzd_mjx.hzd import symmetry
 from hzd_mjx.evaluate.trajectory import CSV_COLUMNS
 from hzd_mjx.hzd.policy import make_policy
 from hzd_mjx.robot import cassie
@@ -70,7 +71,7 @@ def test_trajectory_records_schedules_and_steps(untrained):
     np.testing.assert_allclose(traj.pelvis_pos[0, 2], cassie.STANDING_PELVIS_HEIGHT_M, atol=1e-6)
     assert np.all(np.abs(np.diff(traj.pelvis_pos, axis=0)).max(axis=0) < 0.01)  # continuous at 1 kHz
     # Right stance first, the legs swap at t_step = 0.35 s, and the phase restarts there.
-    assert traj.stance[0] == 0 and traj.stance[-1] == 1
+    assert traj.stance[0] == symmetry.RIGHT and traj.stance[-1] == symmetry.LEFT
     swap = int(np.flatnonzero(np.diff(traj.stance))[0]) + 1
     assert abs(traj.t[swap] - config.controller.step_time_s) < 1.5e-3
     assert traj.phase[swap] < 0.01 and traj.phase[swap - 1] > 0.99

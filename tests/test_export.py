@@ -1,4 +1,4 @@
-"""The NumPy export of the policy and the controller tick against the JAX version, on random inputs."""
+"""The export (the numba kernel's controller for one robot) against the JAX version, on random inputs."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from hzd_mjx import config as config_lib
 from hzd_mjx import export
 from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.hzd import controller
+from hzd_mjx.hzd.params import decode
 from hzd_mjx.types import RobotState
 
-TOL = dict(rtol=1e-5, atol=1e-5)
+TOL = dict(rtol=1e-4, atol=1e-5)  # both networks run in float32, summing in different orders
 
 
 def _config(**controller_fields) -> config_lib.Config:
@@ -72,10 +73,10 @@ def test_policy_matches_jax(policy):
     apply = jax.jit(policy.apply)
     for seed in range(5):
         theta = _theta(policy, seed)
-        mlp = export.make_mlp(policy, theta)
+        network = export.make_controller(config_lib.Config(), theta).network
         for _ in range(20):
             obs = rng.uniform(-0.5, 0.5, policy.num_inputs).astype(np.float32)
-            outputs = mlp(obs.astype(np.float64))
+            outputs = network(obs.astype(np.float64))
             np.testing.assert_allclose(outputs, np.asarray(apply(jnp.asarray(theta), jnp.asarray(obs))), **TOL)
             assert outputs.shape == (policy.num_outputs,) and np.all((outputs > 0) & (outputs < 1))
 
@@ -85,7 +86,7 @@ def test_init_state_matches_jax(policy):
     rng = np.random.default_rng(1)
     robot, command = _robot(rng, 0.25), np.float32([0.4, -0.1])
     numpy_state = export.make_controller(config, _theta(policy, 0)).init_state(robot, command)
-    _assert_close(controller.init_state(config.controller, robot, command), numpy_state, "state")
+    _assert_close(controller.init_state(config.controller, robot, command), numpy_state.controller_state(), "state")
 
 
 def _random_state(template: controller.ControllerState, rng: np.random.Generator, time_s: float, elapsed: float):
@@ -99,7 +100,7 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
         num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
         avg_velocity_prev=uniform(-1, 1, 2),
         mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
-        foot_offset=uniform(-0.2, 0.2, 2), params=export.make_controller(config_lib.Config(), np.zeros(5069)).decode(outputs),
+        foot_offset=uniform(-0.2, 0.2, 2), params=decode(jnp.asarray(outputs), config_lib.Config().controller),
     )
 
 
@@ -128,10 +129,10 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
             robot = _robot(rng, time_s, heights)
             state = _random_state(template, rng, time_s, elapsed)
             command = rng.uniform([-0.5, -0.3], [1.0, 0.3]).astype(np.float32)
-            state_np, targets_np = numpy_controller.tick(state, robot, command)
+            state_np, targets_np = numpy_controller.tick(export.state_of(state), robot, command)
             state_jax, targets_jax = tick(jnp.asarray(theta), _as_jax(template, state), robot, jnp.asarray(command))
             _assert_close(targets_jax, targets_np, "targets")
-            _assert_close(state_jax, state_np, "state")
+            _assert_close(state_jax, state_np.controller_state(), "state")
             cases += 1
 
 
@@ -160,12 +161,12 @@ def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_
         state_np, targets_np = numpy_controller.tick(state_np, robot, command)
         state_jax, targets_jax = tick(jnp.asarray(theta), state_jax, robot, jnp.asarray(command))
         _assert_close(targets_jax, targets_np, f"tick {k} targets")
-        _assert_close(state_jax, state_np, f"tick {k} state")
-    assert int(state_np.step_count) == 2
+        _assert_close(state_jax, state_np.controller_state(), f"tick {k} state")
+    assert state_np.controller_state().step_count == 2
 
 
 def test_tick_returns_numpy_and_python_numbers_only():
-    """No JAX array comes out of (or is needed by) a NumPy tick: 500 ticks from an all-zero policy."""
+    """No JAX array comes out of (or is needed by) the export's tick: 500 ticks from an all-zero policy."""
     config = config_lib.Config()
     numpy_controller = export.make_controller(config, np.zeros(5069, np.float32))
     robot = RobotState(time_s=0.0, pelvis_pos=np.zeros(3), pelvis_quat=np.array([1.0, 0, 0, 0]), pelvis_linvel=np.zeros(3),
@@ -174,6 +175,20 @@ def test_tick_returns_numpy_and_python_numbers_only():
     state = numpy_controller.init_state(robot, [0.0, 0.0])
     for k in range(500):
         state, targets = numpy_controller.tick(state, robot.replace(time_s=k * config.env.control_dt_s), [0.3, 0.0])
-    for leaf in jax.tree.leaves((state, targets)):
+    for leaf in jax.tree.leaves((tuple(state), targets, state.controller_state())):
         assert isinstance(leaf, (np.ndarray, np.generic, float, int, bool)) and not isinstance(leaf, jax.Array)
-    assert np.all(np.isfinite(targets.q_des)) and state.step_count == 1
+    assert np.all(np.isfinite(targets.q_des)) and state.controller_state().step_count == 1
+
+
+def test_state_round_trips_through_the_kernel_rows(policy):
+    """state_of and State.controller_state are inverses on every ControllerState field."""
+    config = config_lib.Config()
+    rng = np.random.default_rng(9)
+    template = controller.init_state(config.controller, _robot(rng, 0.0), jnp.zeros(2))
+    state = _random_state(template, rng, 1.0, 0.2)
+    _assert_close(state, export.state_of(state).controller_state(), "state")
+
+
+def test_bad_theta_names_the_expected_shape():
+    with pytest.raises(ValueError, match=r"expected theta of shape \(5069,\)"):
+        export.make_controller(config_lib.Config(), np.zeros(12))

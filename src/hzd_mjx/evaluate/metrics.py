@@ -52,7 +52,7 @@ class StepVelocity:
     t_end: np.ndarray  # (K,) s
     v: np.ndarray  # (K, 2) mean heading-frame vx, vy over the step, m/s
     cmd: np.ndarray  # (K, 2) mean command over the step, m/s
-    stance: np.ndarray  # (K,) 0 right, 1 left
+    stance: np.ndarray  # (K,) symmetry.LEFT (0) or symmetry.RIGHT (1)
 
     @property
     def t_mid(self) -> np.ndarray:

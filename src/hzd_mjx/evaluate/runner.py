@@ -89,7 +89,7 @@ def make_trajectory(layout, config: Config, t: np.ndarray, qpos: np.ndarray, qve
         t=t, cmd=np.asarray(cmd, float).reshape(count, 2), pelvis_pos=qpos[:, 0:3], pelvis_vel=qvel[:, 0:3], rpy=rpy,
         force=np.where(fell[:, None], 0.0, np.asarray(force, float).reshape(count, 3)), fell=fell,
         joint_q=qpos[:, layout.joint_qpos], joint_dq=qvel[:, layout.joint_qvel],
-        stance=np.where(np.asarray(stance) == symmetry.RIGHT, 0, 1).astype(int), phase=phase,
+        stance=np.asarray(stance).astype(int), phase=phase,
         qpos=qpos if record_qpos else None,
     )
 

@@ -18,7 +18,7 @@ class Trajectory:
     """A run sampled at the control rate (1 kHz) or a record rate; T samples, world frame.
 
     Joint arrays follow `robot.names.JOINTS`. `fell` is true from the fall on (a run that falls may
-    end there). `stance` is 0 in right stance, 1 in left stance; `phase` is tau in [0, 1).
+    end there). `stance` is the stance side, `hzd.symmetry.LEFT` (0) or `RIGHT` (1); `phase` is tau in [0, 1).
     """
 
     t: np.ndarray  # (T,) s

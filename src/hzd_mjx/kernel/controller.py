@@ -17,7 +17,7 @@ from hzd_mjx.hzd import symmetry as sym
 from hzd_mjx.hzd.bezier import DEGREE, NUM_COEFFS
 from hzd_mjx.hzd.params import ALPHA_FREE, KD, KFP, KT, NUM_FREE_COEFFS
 from hzd_mjx.hzd.policy import MIRROR_SIGNS
-from hzd_mjx.kernel import bezier, params, policy, regulators, symmetry
+from hzd_mjx.kernel import bezier, frames, observation as observation_lib, params, policy, regulators, symmetry
 from hzd_mjx.kernel.state import F, F_COLUMNS, I, W
 
 _MOTORS = np.array(sym.MOTOR_IN_JOINTS, np.int64)
@@ -32,6 +32,38 @@ def motor_joints(joint_q, joint_dq, q, dq):
     for k in range(q.shape[0]):
         q[k] = joint_q[_MOTORS[k]]
         dq[k] = joint_dq[_MOTORS[k]]
+
+
+@numba.njit(cache=True, inline="always")
+def orientation(robot, w):
+    """Pelvis (roll, pitch, yaw), their rates and the heading-frame (vx, vy) of robot (`observation.Robot`),
+    into w's rpy, rates and velocity."""
+    rpy = w[W.rpy]
+    frames.quat_to_rpy(robot.pelvis_quat, rpy)
+    frames.rpy_rates(rpy, robot.pelvis_angvel, w[W.rates])
+    frames.heading_velocity(robot.pelvis_linvel, rpy[2], w[W.velocity])
+
+
+@numba.njit(cache=True)
+def init_state(row, ist, robot, command, w):
+    """`hzd.controller.init_state` into the rows (`state.FLOAT`, `state.INT`; the rollout totals zeroed, alive):
+    right stance, a step beginning at robot.time_s (float32 clock), the step means at the robot's velocity.
+    command (2,) m/s."""
+    q = w[W.q]
+    motor_joints(robot.joint_q, robot.joint_dq, q, w[W.dq])
+    orientation(robot, w)
+    velocity = w[W.velocity]
+    row[:] = 0.0
+    ist[:] = 0
+    row[F.step_start_time_s] = np.float32(robot.time_s)
+    row[F_COLUMNS.step_start_q] = q
+    row[F_COLUMNS.step_mirror_q] = q
+    for k in range(_PAIR):
+        for at in (F.avg_velocity, F.avg_velocity_prev, F.mid_velocity, F.mid_velocity_prev):
+            row[at + k] = velocity[k]
+        row[F.avg_error + k] = velocity[k] - command[k]
+    ist[I.stance] = sym.RIGHT
+    ist[I.alive] = 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -213,3 +245,13 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
     alpha = bezier_coefficients(row, stance, outputs[ALPHA_FREE], w)
     joint_targets(cfg, row, joint_q, joint_dq, stance, tau, alpha, w)
     gains(kp, outputs[KD], outputs[KT], stance, w)
+
+
+@numba.njit(cache=True)
+def tick_robot(cfg, tables, theta, row, ist, robot_row, time_s, command, w):
+    """`hzd.controller.tick` for a robot given as a row (`state.ROBOT`) at time_s (s) and a command (2,), m/s:
+    `orientation`, then `tick`. The PD targets go into w (the export's entry point)."""
+    robot = observation_lib.robot_of_row(time_s, robot_row)
+    orientation(robot, w)
+    w[W.command][0], w[W.command][1] = command[0], command[1]
+    tick(cfg, tables, theta, row, ist, robot, time_s, w)

@@ -17,8 +17,8 @@ import numpy as np
 
 from hzd_mjx.config import Config
 from hzd_mjx.hzd.params import output_bounds
-from hzd_mjx.hzd.policy import input_ranges
-from hzd_mjx.kernel import controller, episode, frames, observation, pd, policy, reward, termination
+from hzd_mjx.hzd.policy import Policy, input_ranges
+from hzd_mjx.kernel import controller, episode, observation, pd, policy, reward, termination
 from hzd_mjx.kernel.state import F, F_COLUMNS, I, W
 from hzd_mjx.task import core
 from hzd_mjx.task import reward as reward_lib
@@ -97,21 +97,14 @@ def _indices(x) -> np.ndarray:
     return np.ascontiguousarray(x, np.int64)
 
 
-def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
-    """The kernel's constants for `task` on a model with these servo actuator ids (3, 10)."""
-    cfg: Config = task.config
-    env, ctl, rew, layout = cfg.env, cfg.controller, cfg.reward, task.layout
-    hidden = tuple(cfg.policy.hidden_sizes)
-    if max(hidden, default=0) > policy.MAX_WIDTH:  # Config.check says so first, naming the key
-        raise ValueError(f"native numba tick: policy.hidden_sizes {hidden} exceed {policy.MAX_WIDTH} units per layer")
-    bias_offset, kernel_offset = policy.layer_offsets(task.policy)
-    in_low, in_high = input_ranges(cfg.policy)
-    out_low, out_high = output_bounds(ctl)
-    config = KernelConfig(
+def make_config(cfg: Config, pelvis_body: int) -> KernelConfig:
+    """The kernel's scalars of a configuration, on a model whose pelvis body has id pelvis_body."""
+    env, ctl, rew = cfg.env, cfg.controller, cfg.reward
+    return KernelConfig(
         control_dt_s=float(env.control_dt_s), physics_dt_s=float(env.physics_dt_s),
         max_abs_angle_rad=float(env.max_abs_angle_rad), pelvis_height_low_m=float(env.pelvis_height_range_m[0]),
         pelvis_height_high_m=float(env.pelvis_height_range_m[1]), min_foot_distance_m=float(env.min_foot_distance_m),
-        pelvis_body=int(layout.pelvis_body),
+        pelvis_body=int(pelvis_body),
         step_time_s=float(ctl.step_time_s), touchdown_height_m=float(ctl.touchdown_height_m),
         touchdown_swap=bool(ctl.touchdown_swap), nominal_end=ctl.step_end_posture == "nominal",
         width_leak=float(ctl.width_leak), lean_leak=float(ctl.lean_leak), leak=bool(ctl.width_leak or ctl.lean_leak),
@@ -121,17 +114,40 @@ def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
             "vx_scale", "vy_scale", "height_scale", "height_target_m", "torque_scale", "com_scale", "orientation_scale",
             "angvel_scale", "foot_distance_target_m", "foot_distance_scale", "step_velocity_scale", "alive_bonus")},
     )
+
+
+def _spec(cfg: Config, policy_net: Policy, pelvis_body: int, **model_tables: np.ndarray) -> KernelSpec:
+    """The spec of a configuration and its network; model_tables: KernelTables' model index fields."""
+    hidden = tuple(cfg.policy.hidden_sizes)
+    if max(hidden, default=0) > policy.MAX_WIDTH:  # Config.check says so first, naming the key
+        raise ValueError(f"native numba tick: policy.hidden_sizes {hidden} exceed {policy.MAX_WIDTH} units per layer")
+    bias_offset, kernel_offset = policy.layer_offsets(policy_net)
+    in_low, in_high = input_ranges(cfg.policy)
+    out_low, out_high = output_bounds(cfg.controller)
     tables = KernelTables(
-        joint_qpos=_indices(layout.joint_qpos), joint_qvel=_indices(layout.joint_qvel),
-        foot_sites=_indices(layout.foot_sites), servo_ids=_indices(servo_ids),
-        torque_limit=np.asarray(layout.motor_torque_limit, np.float64),
-        kp=np.tile(np.asarray(ctl.kp, np.float64), 2), output_low=out_low, output_span=out_high - out_low,
-        input_low=in_low, input_span=in_high - in_low,
-        layer_sizes=np.array([task.policy.num_inputs, *hidden, task.policy.num_outputs], np.int64),
+        **model_tables, kp=np.tile(np.asarray(cfg.controller.kp, np.float64), 2), output_low=out_low,
+        output_span=out_high - out_low, input_low=in_low, input_span=in_high - in_low,
+        layer_sizes=np.array([policy_net.num_inputs, *hidden, policy_net.num_outputs], np.int64),
         bias_offset=bias_offset, kernel_offset=kernel_offset,
-        weights=np.asarray(reward_lib.weight_vector(rew, core.TASK_TERMS), np.float64),
+        weights=np.asarray(reward_lib.weight_vector(cfg.reward, core.TASK_TERMS), np.float64),
     )
-    return KernelSpec(config, tables)
+    return KernelSpec(make_config(cfg, pelvis_body), tables)
+
+
+def make_spec(task: core.Task, servo_ids: np.ndarray) -> KernelSpec:
+    """The kernel's constants for `task` on a model with these servo actuator ids (3, 10)."""
+    layout = task.layout
+    return _spec(task.config, task.policy, layout.pelvis_body, joint_qpos=_indices(layout.joint_qpos),
+                 joint_qvel=_indices(layout.joint_qvel), foot_sites=_indices(layout.foot_sites),
+                 servo_ids=_indices(servo_ids), torque_limit=np.asarray(layout.motor_torque_limit, np.float64))
+
+
+def controller_spec(cfg: Config, policy_net: Policy) -> KernelSpec:
+    """The constants `controller.tick` reads, for a robot without a MuJoCo model (`hzd_mjx.export`): the
+    model's index tables are empty, which only the functions that read MuJoCo's arrays would notice."""
+    none = np.zeros(0, np.int64)
+    return _spec(cfg, policy_net, 0, joint_qpos=none, joint_qvel=none, foot_sites=none,
+                 servo_ids=np.zeros((3, 0), np.int64), torque_limit=np.zeros(0))
 
 
 class Sim(NamedTuple):
@@ -208,10 +224,8 @@ def tick_one(tick, expected_time, sim_time, spec, theta, row, ist, schedules, si
         return False
     t = tick_time(tick, cfg.control_dt_s)
     robot = observation.robot_state(cfg, tables, t, qpos, qvel, sim.site_xpos, sim.subtree_com, w)
-    rpy, rates, velocity, command, torque = w[W.rpy], w[W.rates], w[W.velocity], w[W.command], w[W.torque]
-    frames.quat_to_rpy(robot.pelvis_quat, rpy)
-    frames.rpy_rates(rpy, robot.pelvis_angvel, rates)
-    frames.heading_velocity(robot.pelvis_linvel, rpy[2], velocity)
+    rpy, velocity, command, torque = w[W.rpy], w[W.velocity], w[W.command], w[W.torque]
+    controller.orientation(robot, w)
     command[0], command[1] = episode.command_at(schedules, t)
     alive = not termination.terminated(cfg, rpy, robot.pelvis_pos, robot.foot_pos)
     controller.tick(cfg, tables, theta, row, ist, robot, t, w)

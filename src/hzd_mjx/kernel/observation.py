@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from hzd_mjx.kernel.state import W
+from hzd_mjx.kernel.state import ROBOT_COLUMNS, W
 from hzd_mjx.kernel.util import finite_or_zero
 
 _XYZ = 3
@@ -45,3 +45,11 @@ def robot_state(cfg, tables, time_s, qpos, qvel, site_xpos, subtree_com, w):
     for axis in range(_XYZ):
         com_pos[axis] = finite_or_zero(subtree_com[pelvis, axis])
     return Robot(time_s, qpos[0:3], qpos[3:7], qvel[0:3], qvel[3:6], joint_q, joint_dq, foot_pos, com_pos)
+
+
+@numba.njit(cache=True, inline="always")
+def robot_of_row(time_s, v):
+    """The `Robot` whose arrays are views of v (`state.ROBOT.size`,), a RobotState packed by `state.ROBOT`."""
+    c = ROBOT_COLUMNS
+    return Robot(time_s, v[c.pelvis_pos], v[c.pelvis_quat], v[c.pelvis_linvel], v[c.pelvis_angvel], v[c.joint_q],
+                 v[c.joint_dq], v[c.foot_pos], v[c.com_pos])

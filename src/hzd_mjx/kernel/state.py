@@ -85,6 +85,12 @@ SCRATCH = Fields("Scratch", (
     ("torque", symmetry.NUM_MOTORS), ("force", _XYZ),
     ("terms", len(RewardConfig.TERMS + RewardConfig.STEP_TERMS)),
 ))
+# One robot's `hzd_mjx.types.RobotState` as a row (the export's input; `observation.robot_of_row`).
+ROBOT = Fields("Robot", (
+    ("pelvis_pos", _XYZ), ("pelvis_quat", 4), ("pelvis_linvel", _XYZ), ("pelvis_angvel", _XYZ),
+    ("joint_q", 2 * len(symmetry.LEG_JOINTS)), ("joint_dq", 2 * len(symmetry.LEG_JOINTS)),
+    ("foot_pos", 2 * _XYZ), ("com_pos", _XYZ),  # (2, 3) and (3,) of RobotState, flattened
+))
 # A recording's per-tick row (`backends.native_kernel.Recording.ticks`).
 RECORD = Fields("Record", (
     ("alive", 1),  # 0/1
@@ -97,4 +103,5 @@ RECORD = Fields("Record", (
 F, F_COLUMNS = FLOAT.at, FLOAT.columns
 I = INT.at  # noqa: E741 (the int row's table, beside F)
 W = SCRATCH.columns
+ROBOT_COLUMNS = ROBOT.columns
 R, R_COLUMNS = RECORD.at, RECORD.columns
