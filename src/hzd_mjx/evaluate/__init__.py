@@ -9,7 +9,9 @@ periodic stability) as one command, `python -m hzd_mjx.evaluate`.
     floquet.py      Floquet multipliers of a return map
     plots.py        figures in the style of Figs. 6-10
     video.py        offscreen MP4 rendering
-    suite.py        tasks, parallel execution, report.json
+    plan.py         the tasks of an evaluation (scenarios, push searches, Floquet) and their plan
+    suite.py        running the tasks in parallel batches, the Python API (run_suite, evaluate)
+    report.py       report.json
     cli.py          the command line
 
 Nothing is imported here: the CLI must settle MUJOCO_GL before mujoco is first imported.

@@ -7,6 +7,10 @@ several probes a round, the Floquet map's perturbed strides in one batch. With t
 a pure function of an `EvalContext` and the task, run in this process or in spawned worker processes alike.
 The simulation comes from `hzd_mjx.evaluate.runner` unless the context names other functions (tests pass
 synthetic ones; those run task by task). `out_dir` None writes no files: `evaluate` returns the report.
+
+The plan's context and task types, `task_key` and `plan_tasks` are `hzd_mjx.evaluate.plan`'s; the report's
+assembly and serialisation (`build_report`, `finished_results`) `hzd_mjx.evaluate.report`'s. Both are
+re-exported here.
 """
 
 from __future__ import annotations
@@ -14,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
 import multiprocessing
 import pathlib
 import sys
@@ -28,54 +31,24 @@ import numpy as np
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import metrics, plots, scenarios
 from hzd_mjx.evaluate.floquet import floquet_multipliers
+# `NAME as NAME` (here and below): re-exported for `suite.NAME`, not used in this module.
+from hzd_mjx.evaluate.plan import (
+    LIMIT_CYCLE_SCENARIO as LIMIT_CYCLE_SCENARIO,
+    PUSH_SEARCH_SPEED,
+    EvalContext,
+    FloquetTask,
+    PushSearchTask,
+    ScenarioTask,
+    plan_tasks,
+    task_key,
+)
 from hzd_mjx.evaluate.push_search import max_survivable_forces
+from hzd_mjx.evaluate.report import _describe, _write_atomic, build_report, finished_results as finished_results
 from hzd_mjx.evaluate.scenarios import PAPER_CONTROL_DT_S, PAPER_PHYSICS_DT_S, Scenario
 from hzd_mjx.evaluate.trajectory import Trajectory, write_csv
 
 ANALYSES, SLOW_ANALYSES = scenarios.ANALYSES, scenarios.SLOW_ANALYSES
-LIMIT_CYCLE_SCENARIO = "fixed_speed"  # 0.5 m/s, 20 s (Fig. 10)
 LIMIT_CYCLE_SETTLE_S = 10.0  # transient left out of the limit cycles and the symmetry measure
-PUSH_SEARCH_SPEED = 0.5  # m/s
-
-
-@dataclasses.dataclass(frozen=True)
-class EvalContext:
-    """What every task needs; picklable (it travels to worker processes)."""
-
-    theta: np.ndarray  # (P,) policy parameters
-    config: config_lib.Config  # the evaluation config (see `eval_config`)
-    out_dir: str | None  # None: no files (no CSV, figures or videos), only the report's entries
-    model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
-    csv_hz: float = 200.0
-    video: bool = False
-    tick: str = "numba"  # runner.TICKS: the kernel that trains, batched, or the JAX reference, task by task
-    num_threads: int = 0  # numba tick: threads of the batches (0: all cores)
-    push_probes: int = 4  # forces probed per direction and round of the push search (`max_survivable_forces`)
-    # simulate_fn(scenario, theta, config, model=None, record_qpos=False) -> Trajectory
-    simulate_fn: Callable | None = None
-    # make_return_map_fn(theta, config, model=None, speed=0.5) -> (x_star (n,), return_map_fn)
-    make_return_map_fn: Callable | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class ScenarioTask:
-    scenario: Scenario
-    limit_cycle: bool = False  # also compute limit cycles and symmetry from this run
-
-
-@dataclasses.dataclass(frozen=True)
-class PushSearchTask:
-    direction: str  # a key of scenarios.PUSH_DIRECTIONS
-    low_N: float = 0.0
-    high_N: float = 300.0
-    tol_N: float = 1.0
-
-
-@dataclasses.dataclass(frozen=True)
-class FloquetTask:
-    eps: float = 2e-3
-    refine_iters: int = 0
-    speed: float = 0.5
 
 
 EVAL_SOLVER_ITERATIONS = 50
@@ -281,14 +254,6 @@ def stride_map_check(context: EvalContext, model=None, settle_s: dict[str, float
     return checks
 
 
-def task_key(task) -> str:
-    if isinstance(task, ScenarioTask):
-        return task.scenario.name
-    if isinstance(task, PushSearchTask):
-        return f"push_search/{task.direction}"
-    return "floquet"
-
-
 def run_task(context: EvalContext, task) -> dict:
     """Runs one task; an exception becomes {'error': one line, 'traceback': text} (the traceback is
     printed, not reported)."""
@@ -297,35 +262,6 @@ def run_task(context: EvalContext, task) -> dict:
         return run(context, task)
     except Exception as error:  # noqa: BLE001 -- one broken task must not lose the others' results
         return {"error": f"{error.__class__.__name__}: {error}", "traceback": traceback.format_exc()}
-
-
-def _describe(key: str, result: dict) -> str:
-    if "error" in result:
-        return f"{key}: ERROR {result['error']}"
-    if "survived_s" in result:
-        error = result["tracking_error"]
-        tracking = (f", |vx err| {error['vx_mps']:.3f} m/s, |vy err| {error['vy_mps']:.3f} m/s"
-                    if error["vx_mps"] is not None else "")
-        return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
-    if "max_force_N" in result:
-        return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
-    if result.get("method") == "full_state":
-        parts = []
-        for speed, entry in result["speeds"].items():
-            if "max_abs" in entry:
-                check = ("" if "step_converged" not in entry else
-                         ", eps check " + ("ok" if entry["step_converged"] else "NOT converged"))
-                parts.append(f"{speed} m/s {entry['max_abs']:.3f} (residual {entry['residual']:.1e}{check})")
-            else:
-                parts.append(f"{speed} m/s: {entry.get('refused') or entry.get('error')}")
-        line = f"{key}: max |multiplier| (full state, finite differences) " + "; ".join(parts)
-    else:
-        line = f"{key}: max |multiplier| {result['floquet_max_abs']:.3f} (pelvis map, finite differences)"
-    for speed, check in (result.get("data_driven") or {}).items():
-        line += (f"; {speed} m/s from pushes: {check['max_abs']:.3f}, measured decay {check['measured_decay_per_stride']:.3f}"
-                 f" a stride" if "error" not in check and check["measured_decay_per_stride"] is not None
-                 else f"; {speed} m/s from pushes: {check.get('error', 'no decay measured')}")
-    return line
 
 
 def batched(context: EvalContext) -> bool:
@@ -422,74 +358,6 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
     return results
 
 
-def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
-               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0) -> list:
-    """Slowest first (push searches, then Floquet, then scenarios), so parallel workers end together.
-    The limit-cycle analysis runs on the fixed-speed scenario, added if not selected."""
-    tasks: list = []
-    if "push_search" in analyses:
-        tasks += [PushSearchTask(direction, 0.0, push_high_N, push_tol_N) for direction in scenarios.PUSH_DIRECTIONS]
-    if "floquet" in analyses:
-        tasks.append(FloquetTask(floquet_eps, floquet_refine, PUSH_SEARCH_SPEED))
-    chosen = list(selected_scenarios)
-    if "limit_cycle" in analyses and LIMIT_CYCLE_SCENARIO not in [s.name for s in chosen]:
-        chosen.append(scenarios.builtin_scenarios()[LIMIT_CYCLE_SCENARIO])
-    tasks += [ScenarioTask(s, limit_cycle="limit_cycle" in analyses and s.name == LIMIT_CYCLE_SCENARIO) for s in chosen]
-    return tasks
-
-
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer, int)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
-
-
-def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
-    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry; `pending` lists
-    the tasks without a result yet (a partial report, written while the suite runs)."""
-    report = dict(header)
-    report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks
-                           if isinstance(task, ScenarioTask) and task.scenario.name in results}
-    searches = {task.direction: results[task_key(task)] for task in tasks
-                if isinstance(task, PushSearchTask) and task_key(task) in results}
-    report["max_push_N"] = {d: r.get("max_force_N") for d, r in searches.items()} if searches else None
-    report["push_search"] = searches or None
-    floquet = results.get("floquet")
-    report["floquet"] = floquet
-    report["floquet_max_abs"] = floquet.get("floquet_max_abs") if floquet else None
-    report["floquet_multipliers"] = floquet.get("multipliers") if floquet else None
-    cycle = next((r for r in report["scenarios"].values() if "limit_cycle" in r), None)
-    report["limit_cycle"] = cycle["limit_cycle"] if cycle else None
-    report["symmetry"] = cycle["symmetry"] if cycle else None
-    report["errors"] = {key: result["error"] for key, result in results.items() if "error" in result}
-    report["pending"] = [task_key(task) for task in tasks if task_key(task) not in results]
-    return _json_safe(report)
-
-
-def finished_results(report: dict) -> dict[str, dict]:
-    """The task results a report holds, by task key, without those that failed: what `run_suite(done=...)`
-    need not run again."""
-    results = {name: entry for name, entry in (report.get("scenarios") or {}).items()}
-    results.update({f"push_search/{d}": entry for d, entry in (report.get("push_search") or {}).items()})
-    if report.get("floquet"):
-        results["floquet"] = report["floquet"]
-    errors = report.get("errors") or {}
-    return {key: entry for key, entry in results.items() if isinstance(entry, dict) and "error" not in entry
-            and key not in errors}
-
-
 def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True,
               quiet: bool = False, done: dict[str, dict] | None = None) -> dict:
     """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
@@ -527,13 +395,6 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
     if out is not None:
         _write_atomic(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
     return report
-
-
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-    """Writes to a temporary file beside path, then renames it over path: a reader never sees half a file."""
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(text)
-    partial.replace(path)
 
 
 def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[Scenario] | None = None,

@@ -51,6 +51,7 @@ STANDING_PELVIS_HEIGHT_M = 1.00511
 
 _ORANGE = (0.9, 0.5, 0.1, 1.0)
 _DARK = (0.2, 0.2, 0.22, 1.0)
+_COLLISION_RGBA = (0.1, 0.5, 0.9, 0.0)
 
 
 def _quat_from_xyaxes(xyaxes: tuple[float, ...]) -> np.ndarray:
@@ -90,19 +91,8 @@ def _add_visuals(body: mujoco.MjsBody, link: params.Link, children: list[params.
                       size=[0.6 * capsule.radius_m, 0, 0], rgba=rgba, contype=0, conaffinity=0, group=0, mass=0)
 
 
-def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations: int = 50,
-              ls_iterations: int = 50, keyframe: bool = True) -> mujoco.MjSpec:
-    """Cassie as an editable MjSpec.
-
-    Args:
-      variant: 'full' or 'feet' collision model.
-      timestep: physics step, s (the paper: 0.0005).
-      solver_iterations, ls_iterations: Newton solver and line-search iterations.
-      keyframe: add the 'standing' keyframe.
-    """
-    if variant not in VARIANTS:
-        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-    spec = mujoco.MjSpec()
+def _set_options(spec: mujoco.MjSpec, variant: str, timestep: float, solver_iterations: int, ls_iterations: int) -> None:
+    """Sets the model name, compiler (radians, autolimits), Newton solver, timestep (s), gravity (m/s^2) and visual options."""
     spec.modelname = f"cassie-{variant}"
     spec.compiler.degree = False
     spec.compiler.autolimits = True
@@ -114,6 +104,9 @@ def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations
     spec.visual.quality.shadowsize = 4096
     spec.visual.map.znear = 0.05
 
+
+def _add_scene(spec: mujoco.MjSpec) -> None:
+    """Adds the checker floor plane (contype 0, conaffinity 15, the project's friction and solref), skybox and two lights."""
     spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.2, 0.2, 0.2], rgb2=[0.3, 0.3, 0.3], width=512, height=512)
     spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
@@ -129,6 +122,10 @@ def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations
     world.add_light(pos=[0, 0, 3], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                     diffuse=[0.3, 0.3, 0.3], specular=[0, 0, 0])
 
+
+def _add_pelvis(world: mujoco.MjsBody, variant: str) -> mujoco.MjsBody:
+    """Adds the floating pelvis (free joint; mass kg, COM m, inertia kg m^2) with its collision sphere, which
+    collides only in the 'full' variant, a visual box and the 'track' camera. Returns the pelvis body."""
     pelvis = world.add_body(name=params.PELVIS_NAME, pos=[0, 0, params.PELVIS_HEIGHT_M])
     pelvis.explicitinertial = True
     pelvis.mass = params.PELVIS_MASS_KG
@@ -137,56 +134,73 @@ def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations
     pelvis.add_freejoint()
     centre, radius = params.PELVIS_COLLISION_SPHERE
     contype, conaffinity = (1, 0) if variant == "full" else (0, 0)
-    pelvis.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=list(centre), size=[radius, 0, 0], rgba=[0.1, 0.5, 0.9, 0],
+    pelvis.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=list(centre), size=[radius, 0, 0], rgba=list(_COLLISION_RGBA),
                     contype=contype, conaffinity=conaffinity, group=3, condim=1, solref=list(params.CONTACT_SOLREF), mass=0)
     pelvis.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.03, 0, 0.02], size=[0.09, 0.11, 0.07], rgba=_ORANGE,
                     contype=0, conaffinity=0, group=0, mass=0)
     pelvis.add_camera(name="track", pos=[0, -3, 1], mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACK,
                       quat=_quat_from_xyaxes((1, 0, 0, 0, 0.447, 0.894)).tolist())
+    return pelvis
 
-    bodies = {params.PELVIS_NAME: pelvis}
-    for link in params.LINKS:
-        parent = bodies[link.parent]
-        kwargs = {}
-        if link.xyaxes is not None:
-            kwargs["quat"] = _quat_from_xyaxes(link.xyaxes).tolist()
-        body = parent.add_body(name=link.name, pos=list(link.pos_m), **kwargs)
-        body.explicitinertial = True
-        body.mass = link.mass_kg
-        body.ipos = list(link.com_m)
-        body.fullinertia = list(link.inertia)
-        bodies[link.name] = body
-        joint = link.joint
-        if joint is not None:
-            if joint.kind == "ball":
-                spec_joint = body.add_joint(name=joint.name, type=mujoco.mjtJoint.mjJNT_BALL)
-            else:
-                spec_joint = body.add_joint(name=joint.name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
-                                            ref=np.deg2rad(joint.ref_deg))
-            spec_joint.damping[0] = joint.damping
-            spec_joint.armature = joint.armature
-            spec_joint.stiffness[0] = joint.stiffness
-            if joint.range_deg is not None:
-                spec_joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-                spec_joint.range = np.deg2rad(joint.range_deg).tolist()
-            else:
-                spec_joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-        is_foot = link.name in names.FOOT_BODIES
-        for capsule in link.collision:
-            contype, conaffinity = _collision_bits(variant, capsule.group, is_foot)
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=list(capsule.fromto_m),
-                          size=[capsule.radius_m, 0, 0], rgba=[0.1, 0.5, 0.9, 0], contype=contype,
-                          conaffinity=conaffinity, condim=1, group=3, solref=list(params.CONTACT_SOLREF), mass=0)
-        _add_visuals(body, link, [c for c in params.LINKS if c.parent == link.name])
 
+def _add_joint(body: mujoco.MjsBody, joint: params.Joint) -> None:
+    """Adds a ball joint, or a hinge about the body's z axis with ref and range given in degrees (stored in
+    radians), with the joint's damping, armature and stiffness; a joint without a range is unlimited."""
+    if joint.kind == "ball":
+        spec_joint = body.add_joint(name=joint.name, type=mujoco.mjtJoint.mjJNT_BALL)
+    else:
+        spec_joint = body.add_joint(name=joint.name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
+                                    ref=np.deg2rad(joint.ref_deg))
+    spec_joint.damping[0] = joint.damping
+    spec_joint.armature = joint.armature
+    spec_joint.stiffness[0] = joint.stiffness
+    if joint.range_deg is not None:
+        spec_joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        spec_joint.range = np.deg2rad(joint.range_deg).tolist()
+    else:
+        spec_joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+
+def _add_link(parent: mujoco.MjsBody, link: params.Link, variant: str) -> mujoco.MjsBody:
+    """Adds one link under `parent`: the body (position m, mass kg, COM m, inertia kg m^2), its joint, its
+    collision capsules (contype/conaffinity from `_collision_bits`, group 3, invisible) and its visuals."""
+    kwargs = {}
+    if link.xyaxes is not None:
+        kwargs["quat"] = _quat_from_xyaxes(link.xyaxes).tolist()
+    body = parent.add_body(name=link.name, pos=list(link.pos_m), **kwargs)
+    body.explicitinertial = True
+    body.mass = link.mass_kg
+    body.ipos = list(link.com_m)
+    body.fullinertia = list(link.inertia)
+    if link.joint is not None:
+        _add_joint(body, link.joint)
+    is_foot = link.name in names.FOOT_BODIES
+    for capsule in link.collision:
+        contype, conaffinity = _collision_bits(variant, capsule.group, is_foot)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=list(capsule.fromto_m),
+                      size=[capsule.radius_m, 0, 0], rgba=list(_COLLISION_RGBA), contype=contype,
+                      conaffinity=conaffinity, condim=1, group=3, solref=list(params.CONTACT_SOLREF), mass=0)
+    _add_visuals(body, link, [c for c in params.LINKS if c.parent == link.name])
+    return body
+
+
+def _add_sites(bodies: dict[str, mujoco.MjsBody]) -> None:
+    """Adds the `params.SITES` markers (position in m, in the named body's frame)."""
     for site_name, (body_name, pos) in params.SITES.items():
         bodies[body_name].add_site(name=site_name, pos=list(pos), size=[0.005, 0, 0], rgba=[0.7, 0.2, 0.1, 1])
 
+
+def _add_closed_loops(spec: mujoco.MjSpec) -> None:
+    """Adds one connect equality per `params.CLOSED_LOOPS` entry (anchor in m, in body1's frame)."""
     for loop in params.CLOSED_LOOPS:
         equality = spec.add_equality(name=loop.name, type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_BODY,
                                      name1=loop.body1, name2=loop.body2, solref=list(params.EQUALITY_SOLREF))
         equality.data[:3] = loop.anchor_m
 
+
+def _add_motors(spec: mujoco.MjSpec) -> None:
+    """Adds Agility's motors: one motor actuator per `params.MOTORS` entry, named after its joint, with the
+    motor's gear and control limited to +-ctrl_limit (joint torque = gear * ctrl, N m)."""
     for motor in params.MOTORS:
         actuator = spec.add_actuator(name=motor.joint, target=motor.joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         actuator.set_to_motor()
@@ -194,6 +208,28 @@ def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations
         actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         actuator.ctrlrange = [-motor.ctrl_limit, motor.ctrl_limit]
 
+
+def make_spec(variant: str = "full", timestep: float = 0.0005, solver_iterations: int = 50,
+              ls_iterations: int = 50, keyframe: bool = True) -> mujoco.MjSpec:
+    """Cassie as an editable MjSpec.
+
+    Args:
+      variant: 'full' or 'feet' collision model.
+      timestep: physics step, s (the paper: 0.0005).
+      solver_iterations, ls_iterations: Newton solver and line-search iterations.
+      keyframe: add the 'standing' keyframe.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    spec = mujoco.MjSpec()
+    _set_options(spec, variant, timestep, solver_iterations, ls_iterations)
+    _add_scene(spec)
+    bodies = {params.PELVIS_NAME: _add_pelvis(spec.worldbody, variant)}
+    for link in params.LINKS:
+        bodies[link.name] = _add_link(bodies[link.parent], link, variant)
+    _add_sites(bodies)
+    _add_closed_loops(spec)
+    _add_motors(spec)
     if keyframe:
         spec.add_key(name=names.STANDING_KEYFRAME, qpos=standing_qpos(spec).tolist())
     return spec

@@ -1,0 +1,84 @@
+"""An evaluation plan: the context every task needs (`EvalContext`), the task types (`ScenarioTask`,
+`PushSearchTask`, `FloquetTask`), the key of each task's result in the report (`task_key`) and the plan of
+a selection of scenarios and analyses (`plan_tasks`). The context and the tasks are frozen and picklable:
+they travel to the worker processes of `hzd_mjx.evaluate.suite`, which runs the tasks and re-exports every
+name here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+
+from hzd_mjx import config as config_lib
+from hzd_mjx.evaluate import scenarios
+from hzd_mjx.evaluate.scenarios import Scenario
+
+LIMIT_CYCLE_SCENARIO = "fixed_speed"  # 0.5 m/s, 20 s (Fig. 10)
+PUSH_SEARCH_SPEED = 0.5  # m/s
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalContext:
+    """What every task needs; picklable (it travels to worker processes)."""
+
+    theta: np.ndarray  # (P,) policy parameters
+    config: config_lib.Config  # the evaluation config (see `suite.eval_config`)
+    out_dir: str | None  # None: no files (no CSV, figures or videos), only the report's entries
+    model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
+    csv_hz: float = 200.0
+    video: bool = False
+    tick: str = "numba"  # runner.TICKS: the kernel that trains, batched, or the JAX reference, task by task
+    num_threads: int = 0  # numba tick: threads of the batches (0: all cores)
+    push_probes: int = 4  # forces probed per direction and round of the push search (`max_survivable_forces`)
+    # simulate_fn(scenario, theta, config, model=None, record_qpos=False) -> Trajectory
+    simulate_fn: Callable | None = None
+    # make_return_map_fn(theta, config, model=None, speed=0.5) -> (x_star (n,), return_map_fn)
+    make_return_map_fn: Callable | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioTask:
+    scenario: Scenario
+    limit_cycle: bool = False  # also compute limit cycles and symmetry from this run
+
+
+@dataclasses.dataclass(frozen=True)
+class PushSearchTask:
+    direction: str  # a key of scenarios.PUSH_DIRECTIONS
+    low_N: float = 0.0
+    high_N: float = 300.0
+    tol_N: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FloquetTask:
+    eps: float = 2e-3
+    refine_iters: int = 0
+    speed: float = 0.5
+
+
+def task_key(task) -> str:
+    if isinstance(task, ScenarioTask):
+        return task.scenario.name
+    if isinstance(task, PushSearchTask):
+        return f"push_search/{task.direction}"
+    return "floquet"
+
+
+def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
+               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0) -> list:
+    """Slowest first (push searches, then Floquet, then scenarios), so parallel workers end together.
+    The limit-cycle analysis runs on the fixed-speed scenario, added if not selected."""
+    tasks: list = []
+    if "push_search" in analyses:
+        tasks += [PushSearchTask(direction, 0.0, push_high_N, push_tol_N) for direction in scenarios.PUSH_DIRECTIONS]
+    if "floquet" in analyses:
+        tasks.append(FloquetTask(floquet_eps, floquet_refine, PUSH_SEARCH_SPEED))
+    chosen = list(selected_scenarios)
+    if "limit_cycle" in analyses and LIMIT_CYCLE_SCENARIO not in [s.name for s in chosen]:
+        chosen.append(scenarios.builtin_scenarios()[LIMIT_CYCLE_SCENARIO])
+    tasks += [ScenarioTask(s, limit_cycle="limit_cycle" in analyses and s.name == LIMIT_CYCLE_SCENARIO) for s in chosen]
+    return tasks
