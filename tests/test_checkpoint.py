@@ -93,6 +93,18 @@ def test_round_trip_identical_and_relocatable(tmp_path):
     assert_trees_equal(restored, states[3])
 
 
+def test_a_run_directory_of_only_best_resolves_to_best(tmp_path):
+    """A shipped run directory keeps best/ and no numbered checkpoint; a run that has both resolves to its newest."""
+    manager, states = save_generations(tmp_path / "run", [2, 3])
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    shutil.copytree(manager.path(2), shipped / "best")
+    assert checkpoint.resolve_checkpoint(shipped) == shipped / "best"
+    np.testing.assert_array_equal(checkpoint.load_params(shipped)[0], states[2]["es"].mean)
+    shutil.copytree(manager.path(2), tmp_path / "run" / "best")
+    assert checkpoint.resolve_checkpoint(tmp_path / "run") == manager.path(3)
+
+
 def test_keeps_last_k_and_refuses_to_overwrite(tmp_path):
     manager, states = save_generations(tmp_path, [1, 2, 3, 4, 5], keep=2)
     assert manager.generations() == [4, 5]

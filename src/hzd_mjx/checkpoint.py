@@ -34,6 +34,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from hzd_mjx import rundir
 from hzd_mjx.config import PolicyConfig
 from hzd_mjx.hzd.policy import count_params
 
@@ -282,13 +283,17 @@ def _read_metadata(path: pathlib.Path) -> dict:
 
 
 def resolve_checkpoint(path: str | pathlib.Path) -> pathlib.Path:
-    """A checkpoint directory, or a run directory's newest checkpoint whose parameters verify."""
+    """A checkpoint directory, or a run directory's newest checkpoint whose parameters verify (its `best/`
+    when it holds no numbered checkpoint, as a shipped run directory does)."""
     path = pathlib.Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint: no such file or directory: {path}")
     if _is_checkpoint_dir(path):
         return path
-    for generation in reversed(_generations(path)):
+    generations = _generations(path)
+    if not generations and _is_checkpoint_dir(path / rundir.BEST_DIR):
+        return path / rundir.BEST_DIR
+    for generation in reversed(generations):
         candidate = path / f"{PREFIX}{generation:06d}"
         try:
             _read(candidate)

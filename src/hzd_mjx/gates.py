@@ -26,8 +26,10 @@ import shutil
 import time
 from typing import Callable, NamedTuple
 
+from hzd_mjx import rundir
+
 GATES_FILE = "gates.jsonl"
-BEST_DIR = "best"
+BEST_DIR = rundir.BEST_DIR
 STAGING_DIR = "gate_tmp"  # snapshots of checkpoints waiting for or under a gate (pruning cannot touch them)
 MAX_ERROR_RATIO = 10.0
 

@@ -2,6 +2,8 @@
 
     RUN_DIR/config.yaml     the resolved config (`config.save_config`)
     RUN_DIR/metrics.jsonl   one JSON record per generation, appended (a resumed run appends again)
+    RUN_DIR/gen_NNNNNN/     a checkpoint (`checkpoint.CheckpointManager`)
+    RUN_DIR/best/           the best gated checkpoint (`gates`), which pruning never removes
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import pathlib
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.yaml"
+BEST_DIR = "best"
 
 
 def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
