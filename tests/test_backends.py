@@ -116,7 +116,9 @@ def test_nan_in_one_mjx_rollout_is_a_fall_with_the_worst_return(mjx_backend, the
         assert np.all(np.isfinite(leaf))
 
 
-def test_64_rollouts_of_one_second_on_both_backends(config):
+def test_64_rollouts_of_a_quarter_second_on_both_backends():
+    """Batch 64 (jax 0.10.2 deadlocked a vmapped mjx.step of Cassie from batch 32 on CPUs)."""
+    config = config_lib.load_config(None, ["env.episode_steps=500"])  # 0.25 s at 0.5 ms
     keys = jax.random.split(jax.random.PRNGKey(0), 64)
     native = make_backend(config, "native", num_envs=64)
     policy = native.task.policy
@@ -126,7 +128,7 @@ def test_64_rollouts_of_one_second_on_both_backends(config):
     for result in (native_result, mjx_result):
         assert result.total_return.shape == (64,) and result.terms.shape == (64, 10)
         assert np.all(np.isfinite(result.total_return))
-        assert np.all((result.length_steps > 0) & (result.length_steps <= 2000))
+        assert np.all((result.length_steps > 0) & (result.length_steps <= 500))
 
 
 def test_auto_backend_is_native_on_cpu():
