@@ -91,6 +91,9 @@ def valid_typed(annotation: typing.Any) -> st.SearchStrategy[tuple[str, typing.A
         quoted = st.text(st.characters(max_codepoint=0xFFFF, exclude_categories=("Cs",)), max_size=12)
         return st.one_of(st.sampled_from(CHOICES).map(lambda s: (s, s)), quoted.map(lambda s: (json.dumps(s), s)))
     args = typing.get_args(annotation)
+    if type(None) in args:  # `X | None`
+        (other,) = [a for a in args if a is not type(None)]
+        return st.one_of(st.sampled_from([("null", None), ("~", None)]), valid_typed(other))
     if len(args) == 2 and args[1] is Ellipsis:
         return st.lists(valid_typed(args[0]), max_size=9).map(_list_text)
     return st.tuples(*(valid_typed(a) for a in args)).map(lambda items: _list_text(list(items)))

@@ -37,6 +37,7 @@ from hzd_mjx.config_sections import (
     EnvConfig,
     ESConfig,
     PolicyConfig,
+    RandomizeConfig as RandomizeConfig,
     Range as Range,
     RewardConfig,
     StageConfig,
@@ -73,6 +74,11 @@ class Config:
         if self.train.native_tick == "numba":  # kernel/policy.py keeps each layer's activations in 64 floats
             _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
+        if self.env.randomize.enabled:  # the pool of models is stepped by the numba tick's compiled rollouts only
+            _check(self.train.backend != "mjx", "train.backend",
+                   "env.randomize is not implemented on the mjx backend yet (use train.backend=native)")
+            _check(self.train.native_tick == "numba", "train.native_tick",
+                   "env.randomize needs train.native_tick=numba (the jax tick steps one model for the whole batch)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -114,7 +120,10 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         _check(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
         return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
     if origin in (typing.Union, types.UnionType):
-        raise TypeError(f"unsupported config annotation {annotation} at {key}")
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) != 1:
+            raise TypeError(f"unsupported config annotation {annotation} at {key}")
+        return None if value is None else _coerce(value, args[0], key)  # `X | None`: YAML null is None
     raise TypeError(f"unsupported config annotation {annotation} at {key}")
 
 

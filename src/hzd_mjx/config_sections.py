@@ -30,6 +30,44 @@ def _check_range(value: Range, key: str) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
+class RandomizeConfig:
+    """Domain randomization of the physics (`env.randomize`), drawn once per episode: each field but num_models
+    is a (low, high) range sampled uniformly, and low == high fixes the value (the defaults change nothing).
+
+    The native backend (numba tick) draws `num_models` models from these ranges when it is built
+    (`robot.randomize.make_pool`) and gives each episode one of them, chosen by the episode's key
+    (`task.episode.model_slot`): both members of an antithetic pair walk on the same model. Control latency and
+    observation noise are not implemented yet; nor is randomization on the MJX backend.
+    """
+
+    mass_scale: Range = (1.0, 1.0)  # every link's mass and inertia times this
+    payload_kg: Range = (0.0, 0.0)  # extra mass on the pelvis, kg, at its COM
+    friction: Range | None = None  # the foot-floor sliding friction coefficient; None: the model's own
+    damping_scale: Range = (1.0, 1.0)  # every joint's passive damping times this
+    strength_scale: Range = (1.0, 1.0)  # the PD servos' torque and its limit times this
+    num_models: int = 16  # size of the native backend's pool of randomized models
+
+    SCALES: typing.ClassVar[tuple[str, ...]] = ("mass_scale", "damping_scale", "strength_scale")
+
+    def check(self, prefix: str = "env.randomize") -> None:
+        for name in (*self.SCALES, "payload_kg"):
+            _check_range(getattr(self, name), f"{prefix}.{name}")
+        for name in self.SCALES:
+            _check(getattr(self, name)[0] > 0, f"{prefix}.{name}", f"scales must be > 0, got low {getattr(self, name)[0]}")
+        _check(self.payload_kg[0] >= 0, f"{prefix}.payload_kg", f"must be >= 0 kg, got low {self.payload_kg[0]}")
+        if self.friction is not None:
+            _check_range(self.friction, f"{prefix}.friction")
+            _check(self.friction[0] > 0, f"{prefix}.friction", f"must be > 0 (or null: the model's own), got low {self.friction[0]}")
+        _check(self.num_models >= 1, f"{prefix}.num_models", f"must be >= 1, got {self.num_models}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any quantity is randomized (a range of width > 0, or a value other than the model's own)."""
+        fixed = {"mass_scale": 1.0, "payload_kg": 0.0, "damping_scale": 1.0, "strength_scale": 1.0}
+        return self.friction is not None or any(getattr(self, name) != (value, value) for name, value in fixed.items())
+
+
+@dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The walking task (paper Section III-E) and the physics it runs on."""
 
@@ -55,6 +93,8 @@ class EnvConfig:
     max_abs_angle_rad: float = 0.5
     pelvis_height_range_m: Range = (0.75, 1.1)
     min_foot_distance_m: float = 0.05
+    # Domain randomization of the physics, per episode (`RandomizeConfig`; off by default).
+    randomize: RandomizeConfig = RandomizeConfig()
 
     def check(self, prefix: str = "env") -> None:
         _check(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
@@ -78,6 +118,7 @@ class EnvConfig:
         _check(self.init_height_noise_m >= 0, f"{prefix}.init_height_noise_m", "must be >= 0")
         _check(0 < self.max_abs_angle_rad <= math.pi, f"{prefix}.max_abs_angle_rad", f"must be in (0, pi], got {self.max_abs_angle_rad!r}")
         _check(self.min_foot_distance_m >= 0, f"{prefix}.min_foot_distance_m", f"must be >= 0, got {self.min_foot_distance_m!r}")
+        self.randomize.check(f"{prefix}.randomize")
 
     @property
     def substeps(self) -> int:
