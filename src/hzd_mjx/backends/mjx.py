@@ -25,7 +25,7 @@ import mujoco
 from mujoco import mjx
 
 from hzd_mjx.backends import common
-from hzd_mjx.config import Config
+from hzd_mjx.config import Config, ConfigError
 from hzd_mjx.task import core, episode as episode_lib
 
 
@@ -42,6 +42,8 @@ class MjxBackend:
     model: mujoco.MjModel | None = None
 
     def __post_init__(self) -> None:
+        if self.config.env.randomize.enabled:  # the seam: batched model fields drawn per episode (issue 28)
+            raise ConfigError("config: env.randomize: not implemented on the mjx backend yet (use train.backend=native)")
         if self.model is None:
             self.model = common.make_training_model(self.config)
         self.index = common.ModelIndex.of(self.model)

@@ -47,7 +47,8 @@ import mujoco
 import mujoco.batch
 
 from hzd_mjx.backends import common
-from hzd_mjx.config import NATIVE_TICKS, Config
+from hzd_mjx.config import NATIVE_TICKS, Config, ConfigError
+from hzd_mjx.robot import randomize
 from hzd_mjx.task import core, episode as episode_lib
 
 # Called after every tick with (tick index, time_s, batch, carry): recording for evaluation and tests.
@@ -110,6 +111,19 @@ class NativeBackend:
                               "tick runs tick by tick with mujoco.batch (slower)", RuntimeWarning, stacklevel=2)
             elif functions is not None:
                 self._sims = native_kernel.Simulations(self.model, self.num_envs, functions)
+        self._pool = self._make_pool()
+
+    def _make_pool(self) -> tuple[randomize.Randomized, ...]:
+        """`env.randomize`'s pool of randomized models (empty when nothing is randomized), seeded by train.seed."""
+        ranges = self.config.env.randomize
+        if not ranges.enabled:
+            return ()
+        if self._sims is None:
+            raise ConfigError("config: env.randomize: needs the numba tick's compiled rollouts (train.native_tick=numba "
+                              "and MuJoCo's library beside the mujoco package); this backend steps one model")
+        slot = jax.jit(jax.vmap(lambda key: episode_lib.model_slot(key, ranges.num_models)))
+        self._model_slots = lambda keys: np.asarray(slot(keys))
+        return randomize.make_pool(self.model, ranges, ranges.num_models, self.config.train.seed)
 
     # -----------------------------------------------------------------------------------------
     # The tick-level interface: a rollout of the batch driven tick by tick (`_run_plain` is made of it).
@@ -210,6 +224,26 @@ class NativeBackend:
         return expected_time
 
     @property
+    def pool(self) -> tuple[randomize.Randomized, ...]:
+        """`env.randomize`'s randomized models and their drawn values (`robot.randomize.make_pool`, seeded by
+        train.seed); empty when nothing is randomized. `evaluate` gives each episode one (`model_slots`)."""
+        return self._pool
+
+    def model_slots(self, keys: jax.Array) -> np.ndarray:
+        """(N,) int: the pool model of each reset key's episode (`task.episode.model_slot`); zeros without a pool."""
+        if not self._pool:
+            return np.zeros(len(keys), np.int64)
+        return self._model_slots(keys)
+
+    def use_models(self, models: "list[mujoco.MjModel] | None") -> None:
+        """The numba tick's compiled rollouts step simulation b with models[b] (num_envs models of the nominal
+        model's sizes, e.g. `pool` models) until the next call; None: the nominal model everywhere. A rollout
+        that runs tick by tick (a recorder or inject hook) steps the nominal batch and refuses other models."""
+        if self._sims is None:
+            raise RuntimeError("native backend: use_models needs tick='numba' with MuJoCo's library found")
+        self._sims.use_models(models)
+
+    @property
     def kernel(self) -> Any:
         """The numba tick (`native_kernel.Kernel`) with tick="numba"; None with the JAX tick."""
         return self._kernel
@@ -243,6 +277,9 @@ class NativeBackend:
             if carry is None:
                 carry = self._start(thetas, episodes, *self._sims.arrays())
             return self._finish(self._run_compiled(thetas, carry, episodes, ticks))
+        if self._sims is not None and self._sims.randomized:
+            raise RuntimeError("native backend: a rollout with a recorder or inject hook steps the nominal model; "
+                               "call use_models(None) first")
         self.reset(qpos, qvel)
         if carry is None:
             carry = self.initial_carry(thetas, episodes)
@@ -342,15 +379,19 @@ class NativeBackend:
         return self._kernel.result(state, env.substeps)
 
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
-        """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs."""
+        """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs. With `env.randomize`, the
+        episode of key i walks on pool model `model_slots(keys)[i]`."""
         thetas = np.asarray(thetas)
         count = thetas.shape[0]
         if count % self.num_envs:
             raise ValueError(f"{count} rollouts do not split into batches of {self.num_envs} simulations")
         episodes = self._episodes(keys)
+        slots = self.model_slots(keys)
         results = []
         for start in range(0, count, self.num_envs):
             rows = slice(start, start + self.num_envs)
+            if self._pool:
+                self.use_models([self._pool[slot].model for slot in slots[rows]])
             results.append(self.rollout(thetas[rows], jax.tree.map(lambda x: x[rows], episodes)))
         return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
 

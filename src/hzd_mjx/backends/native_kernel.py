@@ -41,6 +41,7 @@ from hzd_mjx.kernel import episode as kernel_episode  # noqa: E402
 from hzd_mjx.kernel.core import KernelSpec, Sim, make_spec, tick_time  # noqa: E402, F401 (the backend's names)
 from hzd_mjx.kernel.episode import Schedules, command_at, command_segment  # noqa: E402, F401
 from hzd_mjx.kernel.state import FLOAT, INT, RECORD, R_COLUMNS, SCRATCH, F, I, R  # noqa: E402
+from hzd_mjx.robot.randomize import same_sizes  # noqa: E402
 from hzd_mjx.task import core  # noqa: E402
 
 _CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerState))
@@ -165,8 +166,9 @@ class Clock(NamedTuple):
 # ---------------------------------------------------------------------------------------------
 # MuJoCo called from compiled code: one MjData per simulation, stepped by `_rollout` through the C API.
 
-# Columns of `Simulations.pointers`: the addresses of each simulation's mjData and of its arrays.
-P_DATA, P_QPOS, P_QVEL, P_CTRL, P_XFRC, P_SITE_XPOS, P_SUBTREE_COM = range(7)
+# Columns of `Simulations.pointers`: the addresses of each simulation's mjData, of its arrays and of the mjModel
+# it steps with.
+P_DATA, P_QPOS, P_QVEL, P_CTRL, P_XFRC, P_SITE_XPOS, P_SUBTREE_COM, P_MODEL = range(8)
 # `Simulations.functions`: the addresses of these functions in MuJoCo's library.
 _MJ_NAMES = ("mj_step1", "mj_step2", "mj_getState", "mj_resetData", "mj_forward")
 _MJ_STEP1, _MJ_STEP2, _MJ_GET_STATE, _MJ_RESET_DATA, _MJ_FORWARD = range(5)
@@ -191,21 +193,40 @@ def mujoco_functions() -> np.ndarray | None:
 class Simulations:
     """num_envs MjData of one model and the addresses `_rollout` reads them through. A step is mj_step2 then
     mj_step1, as `mujoco.batch.Batch.step(stage=mjSTAGE_VEL)` of a persistent batch steps (the same bits: a
-    test checks it), so the kinematics the controller reads are those of the current state."""
+    test checks it), so the kinematics the controller reads are those of the current state. Each simulation
+    steps with its own model (`models`, column P_MODEL of `pointers`): the nominal `model`, or one of the same
+    sizes given to `use_models` (a randomized copy, `robot.randomize`)."""
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, functions: np.ndarray):
         self.model = model
         self.functions = functions
-        self.model_address = np.uint64(model._address)
         self.datas = [mujoco.MjData(model) for _ in range(num_envs)]
         self.pointers = np.array([[d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.ctrl.ctypes.data,
-                                   d.xfrc_applied.ctypes.data, d.site_xpos.ctypes.data, d.subtree_com.ctypes.data]
-                                  for d in self.datas], np.uint64)
+                                   d.xfrc_applied.ctypes.data, d.site_xpos.ctypes.data, d.subtree_com.ctypes.data,
+                                   model._address] for d in self.datas], np.uint64)
         self.sizes = np.array([model.nq, model.nv, model.nu, model.nsite, model.nbody], np.int64)
+        self.models = [model] * num_envs  # held here: the compiled loops reach them by address only
+
+    def use_models(self, models: "list[mujoco.MjModel] | None") -> None:
+        """Simulation b steps with models[b] from the next reset on (None: every one with the nominal model).
+        Each model must have the nominal model's sizes (`robot.randomize.same_sizes`); reset before stepping,
+        as the state's derived quantities (kinematics, COM) are the model's."""
+        models = [self.model] * len(self.datas) if models is None else list(models)
+        if len(models) != len(self.datas):
+            raise ValueError(f"simulations: {len(models)} models for {len(self.datas)} simulations")
+        if not all(m is self.model or same_sizes(m, self.model) for m in models):
+            raise ValueError("simulations: a model's sizes differ from the nominal model's")
+        self.models = models
+        self.pointers[:, P_MODEL] = [m._address for m in models]
+
+    @property
+    def randomized(self) -> bool:
+        """Whether any simulation steps with a model other than the nominal one."""
+        return any(m is not self.model for m in self.models)
 
     def handles(self) -> "Handles":
         """What the compiled loops reach the simulations through."""
-        return Handles(self.functions, self.model_address, self.pointers, self.sizes)
+        return Handles(self.functions, self.pointers, self.sizes)
 
     def reset(self, qpos: np.ndarray, qvel: np.ndarray | None = None, num_threads: int = 0) -> None:
         """Every simulation at (qpos, qvel) with zero controls and forces, forward dynamics computed
@@ -228,12 +249,11 @@ class Simulations:
 
 
 class Handles(NamedTuple):
-    """`Simulations`' addresses for compiled code: MuJoCo's functions (`_MJ_NAMES`), the model, each
-    simulation's data and arrays (N, `P_*` columns), and the sizes (nq, nv, nu, nsite, nbody)."""
+    """`Simulations`' addresses for compiled code: MuJoCo's functions (`_MJ_NAMES`), each simulation's data,
+    arrays and model (N, `P_*` columns), and the sizes (nq, nv, nu, nsite, nbody)."""
 
     functions: np.ndarray  # (5,) uint64
-    model: np.uint64
-    pointers: np.ndarray  # (N, 7) uint64
+    pointers: np.ndarray  # (N, 8) uint64
     sizes: np.ndarray  # (5,) int64
 
 
@@ -415,7 +435,7 @@ def _episode(clock, num_ticks, handles, p, spec, theta, row, ist, schedules, rec
     mj_step1), until its robot is no longer alive or num_ticks have run. The clock the finite check compares
     with accumulates as `NativeBackend`'s."""
     spec, theta, row, ist, schedules, record, w = _unmanaged((spec, theta, row, ist, schedules, record, w))
-    functions, model, data = handles.functions, handles.model, p[P_DATA]
+    functions, model, data = handles.functions, p[P_MODEL], p[P_DATA]
     sim = _sim(p, handles.sizes)
     time = np.zeros(1)  # mj_getState writes the simulation's time here
     expected_time = clock.start_time
@@ -452,7 +472,7 @@ def _physics(num_workers, num_steps, handles):
 def _physics_worker(counter, num_steps, handles):
     b = _take(counter)
     while b < handles.pointers.shape[0]:
-        _steps(num_steps, handles.functions[_MJ_STEP1], handles.functions[_MJ_STEP2], handles.model,
+        _steps(num_steps, handles.functions[_MJ_STEP1], handles.functions[_MJ_STEP2], handles.pointers[b, P_MODEL],
                handles.pointers[b, P_DATA])
         b = _take(counter)
 
@@ -466,11 +486,11 @@ def _reset(qpos, qvel, handles):
 
 @numba.njit(cache=True)
 def _reset_one(qpos, qvel, handles, p):
-    _call(handles.functions[_MJ_RESET_DATA], handles.model, p[P_DATA])
+    _call(handles.functions[_MJ_RESET_DATA], p[P_MODEL], p[P_DATA])
     sim_qpos = numba.carray(_as_pointer(p[P_QPOS]), qpos.shape, np.float64)
     sim_qvel = numba.carray(_as_pointer(p[P_QVEL]), qvel.shape, np.float64)
     for i in range(qpos.shape[0]):
         sim_qpos[i] = qpos[i]
     for i in range(qvel.shape[0]):
         sim_qvel[i] = qvel[i]
-    _call(handles.functions[_MJ_FORWARD], handles.model, p[P_DATA])
+    _call(handles.functions[_MJ_FORWARD], p[P_MODEL], p[P_DATA])

@@ -2,12 +2,16 @@
 
     python -m hzd_mjx.evaluate --checkpoint PATH --out DIR [--scenario FILE_OR_NAME ...]
         [--skip NAME ...] [--quick] [--model-xml FILE] [--video] [--jobs N] [--tick numba|jax]
+        [--randomize N [--randomize-seed S]]
 
 With no --scenario, runs every built-in scenario (`--list` shows them) and the analyses
 push_search (largest survivable push, 4 directions), limit_cycle (Fig. 10 and the symmetry measure,
 from the fixed_speed run) and floquet (multipliers of the step-to-step return map). --scenario
 takes built-in names, scenario JSON files (format: `hzd_mjx.evaluate.scenarios`) and analysis
 names; --skip leaves names out; --quick skips push_search and floquet, the slow parts.
+--randomize N also runs each selected scenario on N randomized models (link masses, a pelvis payload,
+floor friction, joint damping, motor strength: `evaluate.robustness.EVAL_RANDOMIZE`) drawn from
+--randomize-seed, on the numba tick: report.json's "randomized" section and randomized/<scenario>.png.
 Evaluation always runs at the paper's rates (physics 0.0005 s, control 0.001 s) on the full
 collision model, by default on the numba kernel that trains, in batches (--tick jax: the JAX
 reference tick, task by task). Exit status: 0 done, 1 some task failed (see report.json "errors"),
@@ -50,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tick", choices=("numba", "jax"), default="numba",
                         help="the controller's implementation: numba, the kernel that trains, batched (default), "
                              "or jax, the reference, one scenario at a time")
+    parser.add_argument("--randomize", type=int, default=0, metavar="N",
+                        help="also run each selected scenario on N randomized models (numba tick; default 0: none)")
+    parser.add_argument("--randomize-seed", type=int, default=0, metavar="S",
+                        help="seed of the randomized models (default 0)")
     parser.add_argument("--push-probes", type=int, default=4,
                         help="numba tick: forces probed per direction and round of the push search (default 4)")
     parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
@@ -74,6 +82,12 @@ def check_args(args: argparse.Namespace) -> None:
             raise UsageError(f"{flag}: must be a finite number, got {value:g}")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.randomize < 0:
+        raise UsageError(f"--randomize: must be >= 0 models, got {args.randomize}")
+    if args.randomize and args.tick != "numba":
+        raise UsageError("--randomize: needs --tick numba (the jax tick steps one model for every simulation)")
+    if not 0 <= args.randomize_seed < 2**63:
+        raise UsageError(f"--randomize-seed: must be in [0, 2^63), got {args.randomize_seed}")
     if args.push_probes < 1:
         raise UsageError(f"--push-probes: must be >= 1, got {args.push_probes}")
     if args.csv_hz < 100:
@@ -238,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from hzd_mjx import config as config_lib
-    from hzd_mjx.evaluate import suite
+    from hzd_mjx.evaluate import robustness, suite
 
     config = suite.eval_config(config)
     out.mkdir(parents=True, exist_ok=True)
@@ -247,13 +261,16 @@ def main(argv: list[str] | None = None) -> int:
                                 model_xml=str(pathlib.Path(args.model_xml).resolve()) if args.model_xml else None,
                                 csv_hz=args.csv_hz, video=video, tick=args.tick,
                                 num_threads=(args.jobs or 0) if args.tick == "numba" else 0, push_probes=args.push_probes)
-    tasks = suite.plan_tasks(selected, analyses, args.push_max_N, args.push_tol_N, args.floquet_eps, args.floquet_refine)
+    tasks = suite.plan_tasks(selected, analyses, args.push_max_N, args.push_tol_N, args.floquet_eps, args.floquet_refine,
+                             args.randomize, args.randomize_seed)
     header = {
         "checkpoint": str(args.checkpoint),
         "metadata": metadata,
         "eval": {"physics_dt_s": config.env.physics_dt_s, "control_dt_s": config.env.control_dt_s,
                  "model": args.model_xml or "hzd_mjx.robot.cassie.make_model('full')", "csv_hz": args.csv_hz,
-                 "tick": args.tick},
+                 "tick": args.tick,
+                 "randomize": ({"num_models": args.randomize, "seed": args.randomize_seed,
+                                "ranges": robustness.ranges_json()} if args.randomize else None)},
         "analyses": sorted(analyses),
         "skipped": sorted((set(args.skip) | (set(SLOW_ANALYSES) if args.quick else set())) & set(ANALYSES)),
         "video_problem": video_problem,

@@ -1,5 +1,5 @@
 """An evaluation plan: the context every task needs (`EvalContext`), the task types (`ScenarioTask`,
-`PushSearchTask`, `FloquetTask`), the key of each task's result in the report (`task_key`) and the plan of
+`PushSearchTask`, `FloquetTask`, `RandomizedTask`), the key of each task's result in the report (`task_key`) and the plan of
 a selection of scenarios and analyses (`plan_tasks`). The context and the tasks are frozen and picklable:
 they travel to the worker processes of `hzd_mjx.evaluate.suite`, which runs the tasks and re-exports every
 name here.
@@ -46,6 +46,15 @@ class ScenarioTask:
 
 
 @dataclasses.dataclass(frozen=True)
+class RandomizedTask:
+    """A scenario on num_models randomized models (`evaluate.robustness`), drawn from the seed."""
+
+    scenario: Scenario
+    num_models: int
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
 class PushSearchTask:
     direction: str  # a key of scenarios.PUSH_DIRECTIONS
     low_N: float = 0.0
@@ -65,13 +74,17 @@ def task_key(task) -> str:
         return task.scenario.name
     if isinstance(task, PushSearchTask):
         return f"push_search/{task.direction}"
+    if isinstance(task, RandomizedTask):
+        return f"randomized/{task.scenario.name}"
     return "floquet"
 
 
 def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
-               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0) -> list:
-    """Slowest first (push searches, then Floquet, then scenarios), so parallel workers end together.
-    The limit-cycle analysis runs on the fixed-speed scenario, added if not selected."""
+               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0,
+               randomize_models: int = 0, randomize_seed: int = 0) -> list:
+    """Slowest first (push searches, then Floquet, then scenarios, then each selected scenario on
+    randomize_models randomized models when > 0), so parallel workers end together. The limit-cycle analysis
+    runs on the fixed-speed scenario, added if not selected."""
     tasks: list = []
     if "push_search" in analyses:
         tasks += [PushSearchTask(direction, 0.0, push_high_N, push_tol_N) for direction in scenarios.PUSH_DIRECTIONS]
@@ -81,4 +94,6 @@ def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high
     if "limit_cycle" in analyses and LIMIT_CYCLE_SCENARIO not in [s.name for s in chosen]:
         chosen.append(scenarios.builtin_scenarios()[LIMIT_CYCLE_SCENARIO])
     tasks += [ScenarioTask(s, limit_cycle="limit_cycle" in analyses and s.name == LIMIT_CYCLE_SCENARIO) for s in chosen]
+    if randomize_models > 0:
+        tasks += [RandomizedTask(s, randomize_models, randomize_seed) for s in selected_scenarios]
     return tasks

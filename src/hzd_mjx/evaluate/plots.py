@@ -124,6 +124,26 @@ def plot_push_search(results: dict[str, dict], path: str | pathlib.Path) -> path
     return _save(figure, path)
 
 
+def plot_survival_vs_values(values: list[dict], survived: list[bool], path: str | pathlib.Path,
+                            title: str = "") -> pathlib.Path:
+    """Survival (1) or fall (0) of each run against each drawn value (`robot.randomize.draw_values`: one panel
+    per quantity that has values), points jittered a little in height so that equal outcomes stay apart."""
+    names = [name for name in values[0] if any(v[name] is not None for v in values)] if values else []
+    figure, axes = _figure(1, max(1, len(names)), 2.6 * max(1, len(names)), 2.8)
+    outcome = np.asarray(survived, float)
+    jitter = np.random.default_rng(0).uniform(-0.06, 0.06, len(outcome))
+    for ax, name in zip(axes[0], names):
+        x = np.array([np.nan if v[name] is None else v[name] for v in values], float)
+        ax.scatter(x, outcome + jitter, c=np.where(outcome > 0, "tab:green", "tab:red"), s=14)
+        ax.set_xlabel(name)
+        ax.set_yticks([0, 1], ["fell", "walked"])
+        ax.set_ylim(-0.3, 1.3)
+        ax.grid(alpha=0.3)
+    if title:
+        figure.suptitle(f"{title}: {int(outcome.sum())} of {len(outcome)} walked")
+    return _save(figure, path)
+
+
 def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Path:
     """Floquet multipliers in the complex plane with the unit circle."""
     return plot_multipliers({None: [[z.real, z.imag] for z in result.multipliers]}, path)

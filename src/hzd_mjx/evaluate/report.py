@@ -11,12 +11,18 @@ import pathlib
 
 import numpy as np
 
-from hzd_mjx.evaluate.plan import PushSearchTask, ScenarioTask, task_key
+from hzd_mjx.evaluate.plan import PushSearchTask, RandomizedTask, ScenarioTask, task_key
 
 
 def _describe(key: str, result: dict) -> str:
     if "error" in result:
         return f"{key}: ERROR {result['error']}"
+    if "survival_rate" in result:
+        walked = sum(not run["fell"] for run in result["runs"])
+        median = result["tracking_error_percentiles"]
+        tracking = (f", median |vx err| {median['vx_mps'][1]:.3f} m/s, |vy err| {median['vy_mps'][1]:.3f} m/s"
+                    if median["vx_mps"] is not None else "")
+        return f"{key}: walked on {walked} of {len(result['runs'])} randomized models{tracking}"
     if "survived_s" in result:
         error = result["tracking_error"]
         tracking = (f", |vx err| {error['vx_mps']:.3f} m/s, |vy err| {error['vy_mps']:.3f} m/s"
@@ -62,7 +68,8 @@ def _json_safe(value):
 
 
 def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
-    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry; `pending` lists
+    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry, the scenarios on
+    randomized models (`randomized`, by scenario name; None without them); `pending` lists
     the tasks without a result yet (a partial report, written while the suite runs)."""
     report = dict(header)
     report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks
@@ -78,6 +85,9 @@ def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
     cycle = next((r for r in report["scenarios"].values() if "limit_cycle" in r), None)
     report["limit_cycle"] = cycle["limit_cycle"] if cycle else None
     report["symmetry"] = cycle["symmetry"] if cycle else None
+    randomized = {task.scenario.name: results[task_key(task)] for task in tasks
+                  if isinstance(task, RandomizedTask) and task_key(task) in results}
+    report["randomized"] = randomized or None
     report["errors"] = {key: result["error"] for key, result in results.items() if "error" in result}
     report["pending"] = [task_key(task) for task in tasks if task_key(task) not in results]
     return _json_safe(report)
@@ -88,6 +98,7 @@ def finished_results(report: dict) -> dict[str, dict]:
     need not run again."""
     results = {name: entry for name, entry in (report.get("scenarios") or {}).items()}
     results.update({f"push_search/{d}": entry for d, entry in (report.get("push_search") or {}).items()})
+    results.update({f"randomized/{name}": entry for name, entry in (report.get("randomized") or {}).items()})
     if report.get("floquet"):
         results["floquet"] = report["floquet"]
     errors = report.get("errors") or {}

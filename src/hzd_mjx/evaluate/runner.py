@@ -129,7 +129,7 @@ class _Recorder:
 
 def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Config,
                    model: mujoco.MjModel | None = None, record_qpos: bool = False, num_threads: int = 0,
-                   tick: Tick = "numba") -> list[Trajectory]:
+                   tick: Tick = "numba", models: Sequence[mujoco.MjModel] | None = None) -> list[Trajectory]:
     """Runs the scenarios as one batch, one simulation each (its own duration, commands and pushes), every
     control tick recorded; each trajectory ends at its fall. theta: (P,) for all, or (N, P).
 
@@ -137,7 +137,9 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     tick, vmapped over the batch with a Python recorder (every simulation runs until the longest ends or
     all have fallen; each trajectory is then cut to its own). model: a Cassie model with the PD servos
     (`robot.cassie.add_pd_actuators`), e.g. from another MJCF; None builds the project's model from
-    config.env (variant and timestep). num_threads: 0 = all cores.
+    config.env (variant and timestep). num_threads: 0 = all cores. models: numba tick only, the model each
+    simulation steps with (e.g. `robot.randomize` copies of model, or of the project's model: the same sizes);
+    None: model for all.
     """
     scenarios = list(scenarios)
     if tick not in TICKS:
@@ -146,11 +148,19 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
     thetas, episodes = _thetas(theta, len(scenarios)), scenario_episodes(scenarios)
     if tick == "jax":
+        if models is not None:
+            raise ValueError("simulate: models (one per simulation) need the numba tick")
         recorders = [_Recorder(backend, jax.tree.map(lambda x: x[b], episodes), b, record_qpos)
                      for b in range(len(scenarios))]
         backend.rollout(thetas, episodes, int(ticks.max()), recorder=lambda *args: [r(*args) for r in recorders])
         return [r.trajectory(int(n)) for r, n in zip(recorders, ticks)]
-    run = backend.run_recorded(thetas, episodes, ticks, capacity=int(ticks.max()))
+    if models is not None:
+        backend.use_models(list(models))
+    try:
+        run = backend.run_recorded(thetas, episodes, ticks, capacity=int(ticks.max()))
+    finally:  # the backend is cached and shared: the next run steps the nominal model again
+        if models is not None:
+            backend.use_models(None)
     record, nq = run.recording, backend.model.nq
     trajectories = []
     for b in range(len(scenarios)):

@@ -29,7 +29,7 @@ from concurrent import futures
 import numpy as np
 
 from hzd_mjx import config as config_lib
-from hzd_mjx.evaluate import metrics, plots, scenarios
+from hzd_mjx.evaluate import metrics, plots, robustness, scenarios
 from hzd_mjx.evaluate.floquet import floquet_multipliers
 # `NAME as NAME` (here and below): re-exported for `suite.NAME`, not used in this module.
 from hzd_mjx.evaluate.plan import (
@@ -38,6 +38,7 @@ from hzd_mjx.evaluate.plan import (
     EvalContext,
     FloquetTask,
     PushSearchTask,
+    RandomizedTask,
     ScenarioTask,
     plan_tasks,
     task_key,
@@ -57,7 +58,7 @@ EVAL_SOLVER_ITERATIONS = 50
 def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_DT_S) -> config_lib.Config:
     """The training config at the paper's rates (physics `physics_dt_s`, control 1 kHz) with the full
     collision model, whatever the training settings were, and deterministic: no initial-state noise,
-    no random pushes or command changes (scenarios say what happens). The episode keeps its length
+    no random pushes, command changes or randomized models (scenarios, and `--randomize`, say what happens). The episode keeps its length
     in seconds; the Newton solver gets EVAL_SOLVER_ITERATIONS (it stops early once converged); the training
     run's stages and gates are dropped; everything else (termination limits, controller, policy) is kept."""
     substeps = int(round(PAPER_CONTROL_DT_S / physics_dt_s))
@@ -66,7 +67,8 @@ def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_D
     env = dataclasses.replace(config.env, physics_dt_s=physics_dt_s, control_dt_s=PAPER_CONTROL_DT_S,
                               model_variant="full", episode_steps=episode_steps, init_joint_noise_rad=0.0,
                               init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0,
-                              solver_iterations=EVAL_SOLVER_ITERATIONS, ls_iterations=EVAL_SOLVER_ITERATIONS)
+                              solver_iterations=EVAL_SOLVER_ITERATIONS, ls_iterations=EVAL_SOLVER_ITERATIONS,
+                              randomize=config_lib.RandomizeConfig())
     # Evaluation does not train: a run's stages and gates (whose episode lengths are training's) go.
     train = dataclasses.replace(config.train, stages=(), gate_every=0, stop_when="never")
     result = dataclasses.replace(config, env=env, train=train)
@@ -160,6 +162,13 @@ def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, m
             result["limit_cycle"]["figure"] = plots.plot_limit_cycles(cycles, out / "limit_cycles.png", title).name
         result["symmetry"] = metrics.symmetry(traj, LIMIT_CYCLE_SETTLE_S)
     return result
+
+
+def run_randomized(context: EvalContext, task: RandomizedTask) -> dict:
+    """One scenario on its randomized models (`robustness.run_randomized`; the numba tick only)."""
+    config = _config_for(context, task.scenario)
+    return robustness.run_randomized(context, [task], config, load_model(context.model_xml, config.env.physics_dt_s))[
+        task_key(task)]
 
 
 def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
@@ -257,7 +266,8 @@ def stride_map_check(context: EvalContext, model=None, settle_s: dict[str, float
 def run_task(context: EvalContext, task) -> dict:
     """Runs one task; an exception becomes {'error': one line, 'traceback': text} (the traceback is
     printed, not reported)."""
-    run = {ScenarioTask: run_scenario, PushSearchTask: run_push_search, FloquetTask: run_floquet}[type(task)]
+    run = {ScenarioTask: run_scenario, PushSearchTask: run_push_search, FloquetTask: run_floquet,
+           RandomizedTask: run_randomized}[type(task)]
     try:
         return run(context, task)
     except Exception as error:  # noqa: BLE001 -- one broken task must not lose the others' results
@@ -270,15 +280,15 @@ def batched(context: EvalContext) -> bool:
 
 
 def _batches(tasks: list) -> list[list]:
-    """The tasks in the groups that run as one batch: the push searches, the Floquet analysis, and the
-    scenarios of each physics step (a scenario's `dt` is its model's timestep)."""
+    """The tasks in the groups that run as one batch: the push searches, the Floquet analysis, the scenarios
+    of each physics step (a scenario's `dt` is its model's timestep), and the randomized runs of each step."""
     searches = [t for t in tasks if isinstance(t, PushSearchTask)]
     groups = [searches] if searches else []
     groups += [[t] for t in tasks if isinstance(t, FloquetTask)]
     by_dt: dict = {}
     for task in tasks:
-        if isinstance(task, ScenarioTask):
-            by_dt.setdefault(task.scenario.dt, []).append(task)
+        if isinstance(task, (ScenarioTask, RandomizedTask)):
+            by_dt.setdefault((type(task).__name__, task.scenario.dt), []).append(task)
     return groups + list(by_dt.values())
 
 
@@ -294,6 +304,8 @@ def _run_batch(context: EvalContext, group: list) -> dict[str, dict]:
 
         config = _config_for(context, group[0].scenario)
         model = load_model(context.model_xml, config.env.physics_dt_s)
+        if isinstance(group[0], RandomizedTask):
+            return robustness.run_randomized(context, group, config, model)
         trajectories = simulate_batch([t.scenario for t in group], context.theta, config, model,
                                       record_qpos=context.video, num_threads=context.num_threads)
         return {task_key(t): score_scenario(context, t, traj, model) for t, traj in zip(group, trajectories)}
@@ -401,13 +413,14 @@ def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[S
              analyses: set[str] | None = None, model_xml: str | None = None, tick: str = "numba",
              num_threads: int = 0, push_high_N: float = 300.0, push_tol_N: float = 1.0, push_probes: int = 4,
              floquet_eps: float = 2e-3, floquet_refine: int = 0, out_dir: str | None = None,
-             progress: bool = False) -> dict:
+             progress: bool = False, randomize_models: int = 0, randomize_seed: int = 0) -> dict:
     """The evaluation of the policy theta (P,) trained with `config` (any rates: `eval_config` sets the
     paper's), as a report dict, without files unless out_dir is given.
 
     scenario_list: None runs every built-in scenario; analyses: a subset of scenarios.ANALYSES (None: all
     of them with the built-in scenarios, none with a list). progress: a progress bar and a line per task on
-    stderr (default: silent). Returns what report.json would hold.
+    stderr (default: silent). randomize_models > 0: each scenario of the list also on that many randomized
+    models drawn from randomize_seed (`robustness`; numba tick). Returns what report.json would hold.
     """
     if scenario_list is None:
         scenario_list = list(scenarios.builtin_scenarios().values())
@@ -418,5 +431,6 @@ def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[S
         raise ValueError(f"evaluate: unknown analyses {sorted(unknown)}; known: {', '.join(ANALYSES)}")
     context = EvalContext(theta=np.asarray(theta, np.float32), config=eval_config(config), out_dir=out_dir,
                           model_xml=model_xml, tick=tick, num_threads=num_threads, push_probes=push_probes)
-    tasks = plan_tasks(scenario_list, analyses, push_high_N, push_tol_N, floquet_eps, floquet_refine)
+    tasks = plan_tasks(scenario_list, analyses, push_high_N, push_tol_N, floquet_eps, floquet_refine,
+                       randomize_models, randomize_seed)
     return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=progress, quiet=not progress)

@@ -64,6 +64,15 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
     )
 
 
+MODEL_SLOT_STREAM = 0x6D6F6465  # fold_in data of the model draw ("mode"): the episode's other draws are kept
+
+
+def model_slot(key: jax.Array, num_models: int) -> jax.Array:
+    """() int32 in [0, num_models): which of a pool of randomized models (`env.randomize`) the episode of this
+    key walks on. From the same key as `sample_episode`, so both members of an antithetic pair get the same."""
+    return jax.random.randint(jax.random.fold_in(key, MODEL_SLOT_STREAM), (), 0, num_models)
+
+
 def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
     """An evaluation episode without noise: commands (S, 3) rows [t, vx, vy]; pushes (K, 5) [t, dur, fx, fy, fz]."""
     commands = np.asarray(commands, dtype=np.float32).reshape(-1, 3)
