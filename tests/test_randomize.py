@@ -246,3 +246,13 @@ def test_randomize_with_the_jax_tick_is_refused(tmp_path, capsys):
     status = cli.main(["--checkpoint", str(tmp_path), "--out", str(tmp_path / "out"), "--tick", "jax", "--randomize", "2"])
     message = capsys.readouterr().err.strip()
     assert status == 2 and len(message.splitlines()) == 1 and "--randomize" in message
+
+
+def test_a_resumed_evaluation_reruns_randomized_models_of_another_count_or_seed():
+    scenario = Scenario(name="short", duration_s=0.3, commands=(Command(0.0, 0.3, 0.0),))
+    done = {"short": {"fell": False}, "randomized/short": {"num_models": 2, "seed": 1, "runs": []}}
+    same = suite.plan_tasks([scenario], set(), randomize_models=2, randomize_seed=1)
+    assert set(suite.reusable_results(same, done)) == {"short", "randomized/short"}
+    for models, seed in ((3, 1), (2, 0)):
+        other = suite.plan_tasks([scenario], set(), randomize_models=models, randomize_seed=seed)
+        assert set(suite.reusable_results(other, done)) == {"short"}

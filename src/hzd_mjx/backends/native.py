@@ -27,6 +27,12 @@ The public tick-level interface (`episodes`, `initial_qpos`, `reset`, `qpos`, `q
 numba tick) is what `_run_plain` is made of: tests and benchmarks drive rollouts tick by tick through it.
 Arrays are (num_envs, ...), one row per simulation; SI units (m, rad, s, N, N m).
 
+Domain randomization (`env.randomize`): the backend draws a pool of randomized models (`pool`,
+`robot.randomize.make_pool`, seeded by train.seed) and `evaluate` gives each episode one, chosen by its key
+(`model_slots`); the numba tick's compiled rollouts step each simulation with its own model (`use_models`). The
+other loops step the batch's one model, so randomization needs the compiled rollouts. Off (the default),
+every simulation steps the nominal model, bit for bit as before.
+
 The policy's parameters are split into their layers once per rollout (`layers`) and flattened again inside
 the jitted tick, where XLA folds the flatten with the policy's own unravel: the tick then reads each
 member's weights in place instead of copying them out of the flat vector. Same values, same bits.

@@ -12,6 +12,7 @@ periodic stability) as one command, `python -m hzd_mjx.evaluate`.
     plan.py         the tasks of an evaluation (scenarios, push searches, Floquet) and their plan
     suite.py        running the tasks in parallel batches, the Python API (run_suite, evaluate)
     report.py       report.json
+    robustness.py   scenarios on randomized models (--randomize), EVAL_RANDOMIZE
     cli.py          the command line
 
 Nothing is imported here: the CLI must settle MUJOCO_GL before mujoco is first imported.

@@ -276,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         "video_problem": video_problem,
     }
     jobs = 1 if args.tick == "numba" else (args.jobs or 1)  # numba: --jobs are the batches' threads
-    done = suite.finished_results(previous) if previous else None
+    done = suite.reusable_results(tasks, suite.finished_results(previous)) if previous else None
     if done:
         print(f"evaluate: --resume keeps {len(done)} finished task(s) of {out / 'report.json'}", file=sys.stderr)
     report = suite.run_suite(context, tasks, jobs, header, progress=not args.no_progress, done=done)

@@ -1,6 +1,6 @@
 """An evaluation plan: the context every task needs (`EvalContext`), the task types (`ScenarioTask`,
-`PushSearchTask`, `FloquetTask`, `RandomizedTask`), the key of each task's result in the report (`task_key`) and the plan of
-a selection of scenarios and analyses (`plan_tasks`). The context and the tasks are frozen and picklable:
+`PushSearchTask`, `FloquetTask`, `RandomizedTask`), the key of each task's result in the report (`task_key`)
+and the plan of a selection of scenarios and analyses (`plan_tasks`). The context and the tasks are frozen and picklable:
 they travel to the worker processes of `hzd_mjx.evaluate.suite`, which runs the tasks and re-exports every
 name here.
 """

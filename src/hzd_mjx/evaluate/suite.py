@@ -3,7 +3,8 @@ report.json, one CSV and one figure per scenario, analysis figures and, optional
 
 With the numba tick (`EvalContext.tick`, the default) the plan runs in batches on the kernel that trains:
 every scenario of one physics step in one batch, the push searches of all directions together with
-several probes a round, the Floquet map's perturbed strides in one batch. With the JAX tick every task is
+several probes a round, the Floquet map's perturbed strides in one batch, the scenarios on randomized models
+(`RandomizedTask`, `robustness`) in batches of one simulation per (scenario, model). With the JAX tick every task is
 a pure function of an `EvalContext` and the task, run in this process or in spawned worker processes alike.
 The simulation comes from `hzd_mjx.evaluate.runner` unless the context names other functions (tests pass
 synthetic ones; those run task by task). `out_dir` None writes no files: `evaluate` returns the report.
@@ -370,6 +371,16 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
     return results
 
 
+def reusable_results(tasks: list, done: dict[str, dict]) -> dict[str, dict]:
+    """The finished results (`finished_results`) that answer tasks of the plan, by task key: a randomized run's
+    only for the same models (count and seed)."""
+    def answers(task, result: dict) -> bool:
+        return not isinstance(task, RandomizedTask) or (result.get("num_models"), result.get("seed")) == (
+            task.num_models, task.seed)
+
+    return {task_key(t): done[task_key(t)] for t in tasks if task_key(t) in done and answers(t, done[task_key(t)])}
+
+
 def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True,
               quiet: bool = False, done: dict[str, dict] | None = None) -> dict:
     """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
@@ -382,7 +393,7 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     header = header or {}
-    results = {key: result for key, result in (done or {}).items() if key in {task_key(t) for t in tasks}}
+    results = reusable_results(tasks, done or {})
     remaining = [task for task in tasks if task_key(task) not in results]
 
     def partial(key: str, result: dict) -> None:
