@@ -321,18 +321,19 @@ def _controller_state(config, rng, stance):
 
 @pytest.mark.parametrize("stance", [jsymmetry.LEFT, jsymmetry.RIGHT])
 def test_controller_pieces(setup, stance):
-    """observation (mirrored in left stance), phase, swap_due, mid-step capture and the Bezier coefficients."""
+    """observation (with input noise, mirrored in left stance), phase, swap_due, mid-step capture and the Bezier
+    coefficients."""
     config, _, _, _, spec = setup
     rng = np.random.default_rng(12 + stance)
     jax_state, row, ist = _controller_state(config, rng, stance)
     jax_robot, robot = random_robot(rng)
     rpy, rates, _ = pelvis_frames(robot)
     command = f32(rng.normal(0, 0.5, 2))
-    inputs = np.zeros(12)
+    inputs, noise = np.zeros(12), f32(rng.normal(0, 0.05, 12))
     t = spec.tables
-    controller.observation(spec.config, row, stance, command, rpy, rates, t.input_low, t.input_span, inputs)
-    close(inputs, jcontroller.observation(config.policy, jax_state, jax_robot, jnp.asarray(command, jnp.float32)),
-          rtol=1e-4, atol=1e-5)
+    controller.observation(spec.config, row, stance, command, rpy, rates, noise, t.input_low, t.input_span, inputs)
+    close(inputs, jcontroller.observation(config.policy, jax_state, jax_robot, jnp.asarray(command, jnp.float32),
+                                          jnp.asarray(noise, jnp.float32)), rtol=1e-4, atol=1e-5)
     for time_s in (0.1, 0.3, 0.45, 0.55):
         assert controller.phase(spec.config, row, time_s) == float(jcontroller.phase(config.controller, jax_state,
                                                                                        jnp.float32(time_s)))

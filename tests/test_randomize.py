@@ -54,7 +54,7 @@ def _motor_dofs(model) -> np.ndarray:
     ("env.randomize.damping_scale=[-1, 2]", "env.randomize.damping_scale"),
     ("env.randomize.strength_scale=[1]", "env.randomize.strength_scale"),
     ("env.randomize.num_models=0", "env.randomize.num_models"),
-    ("env.randomize.latency_s=[0, 0.002]", "env.randomize.latency_s"),
+    ("env.randomize.latency_s=[0, 0.005]", "env.randomize.latency_s"),
 ])
 def test_bad_values_are_one_line_naming_the_key(override, key):
     with pytest.raises(ConfigError) as error:
@@ -234,8 +234,15 @@ def test_the_randomized_evaluation_reports_each_scenario(randomized_backend, tmp
     assert entry["num_models"] == 2 and entry["seed"] == 1 and len(entry["runs"]) == 2
     assert entry["survival_rate"] == np.mean([not run["fell"] for run in entry["runs"]])
     assert entry["ranges"]["payload_kg"] == [0.0, 10.0] and entry["ranges"]["friction"] == [0.25, 1.2]
+    assert entry["ranges"]["latency_s"] == [0.0, 0.002] and entry["ranges"]["obs_noise_scale"] == [0.0, 2.0]
+    env = suite.eval_config(config).env
     models = robustness.eval_models(common.make_training_model(suite.eval_config(config)), 2, 1)
-    assert [run["values"] for run in entry["runs"]] == [m.values for m in models]
+    draws = robustness.run_draws(2, 1, env.physics_dt_s, env.substeps)
+    assert [run["values"] for run in entry["runs"]] == [{**m.values, **d[0]} for m, d in zip(models, draws)]
+    for run in entry["runs"]:
+        steps = run["values"]["latency_s"] / env.physics_dt_s
+        assert 0 <= run["values"]["latency_s"] <= 0.002 and abs(steps - round(steps)) < 1e-9
+        assert 0 <= run["values"]["obs_noise_scale"] <= 2.0
     percentiles = entry["tracking_error_percentiles"]
     assert percentiles["percentiles"] == [10, 50, 90] and set(percentiles) >= {"vx_mps", "vy_mps", "num_steps"}
     assert (tmp_path / entry["figure"]).is_file()

@@ -28,6 +28,7 @@ import yaml
 # `NAME as NAME`: re-exported for `from hzd_mjx.config import NAME`, not used in this module.
 from hzd_mjx.config_sections import (
     LATERAL_DERIVATIVES as LATERAL_DERIVATIVES,
+    MAX_LATENCY_TICKS as MAX_LATENCY_TICKS,
     NATIVE_TICKS as NATIVE_TICKS,
     STAGE_FIXED_KEYS,
     STEP_END_POSTURES as STEP_END_POSTURES,
@@ -74,11 +75,16 @@ class Config:
         if self.train.native_tick == "numba":  # kernel/policy.py keeps each layer's activations in 64 floats
             _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
-        if self.env.randomize.enabled:  # the pool of models is stepped by the numba tick's compiled rollouts only
+        randomize = self.env.randomize
+        if randomize.models_enabled:  # the pool of models is stepped by the numba tick's compiled rollouts only
             _check(self.train.backend != "mjx", "train.backend",
-                   "env.randomize is not implemented on the mjx backend yet (use train.backend=native)")
+                   "env.randomize's model quantities are not implemented on the mjx backend yet (use train.backend=native)")
             _check(self.train.native_tick == "numba", "train.native_tick",
                    "env.randomize needs train.native_tick=numba (the jax tick steps one model for the whole batch)")
+        if randomize.latency_enabled and self.train.backend != "mjx":  # the physics steps split within a tick
+            _check(self.train.native_tick == "numba", "train.native_tick",
+                   "env.randomize.latency_s needs train.native_tick=numba on the native backend (the jax tick steps "
+                   "the batch a whole tick at a time)")
 
 
 # ---------------------------------------------------------------------------------------------

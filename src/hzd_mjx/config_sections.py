@@ -29,15 +29,23 @@ def _check_range(value: Range, key: str) -> None:
     _check(len(value) == 2 and value[0] <= value[1], key, f"expected [low, high] with low <= high, got {list(value)}")
 
 
+MAX_LATENCY_TICKS = 2  # env.randomize.latency_s is at most this many control ticks (`task.latency`)
+
+
 @dataclasses.dataclass(frozen=True)
 class RandomizeConfig:
-    """Domain randomization of the physics (`env.randomize`), drawn once per episode: each field but num_models
-    is a (low, high) range sampled uniformly, and low == high fixes the value (the defaults change nothing).
+    """Domain randomization (`env.randomize`), drawn once per episode: each field but num_models is a (low, high)
+    range sampled uniformly, and low == high fixes the value (the defaults change nothing).
 
-    The native backend (numba tick) draws `num_models` models from these ranges when it is built
-    (`robot.randomize.make_pool`) and gives each episode one of them, chosen by the episode's key
-    (`task.episode.model_slot`): both members of an antithetic pair walk on the same model. Control latency and
-    observation noise are not implemented yet; nor is randomization on the MJX backend.
+    The model's quantities (mass_scale, payload_kg, friction, damping_scale, strength_scale): the native backend
+    (numba tick) draws `num_models` models from these ranges when it is built (`robot.randomize.make_pool`) and
+    gives each episode one of them, chosen by the episode's key (`task.episode.model_slot`); the MJX backend
+    refuses them. The episode's own quantities, drawn from its key (`task.episode.sample_episode`), on both
+    backends: latency_s, the control latency (`task.latency`: the servo controls of a tick reach the actuators
+    latency_s later, in whole physics steps, at most `MAX_LATENCY_TICKS` control ticks; native: the numba tick's
+    compiled rollouts only), and obs_noise_scale, Gaussian-like noise on the policy's 12 inputs, each tick, of
+    standard deviation obs_noise_scale times `hzd.policy.INPUT_NOISE_STD` (`task.noise`). Both members of an
+    antithetic pair get the same model, latency and noise.
     """
 
     mass_scale: Range = (1.0, 1.0)  # every link's mass and inertia times this
@@ -45,26 +53,45 @@ class RandomizeConfig:
     friction: Range | None = None  # the foot-floor sliding friction coefficient; None: the model's own
     damping_scale: Range = (1.0, 1.0)  # every joint's passive damping times this
     strength_scale: Range = (1.0, 1.0)  # the PD servos' torque and its limit times this
+    latency_s: Range = (0.0, 0.0)  # control latency, s, rounded to whole physics steps
+    obs_noise_scale: Range = (0.0, 0.0)  # observation noise, times hzd.policy.INPUT_NOISE_STD (1: Cassie's sensors)
     num_models: int = 16  # size of the native backend's pool of randomized models
 
     SCALES: typing.ClassVar[tuple[str, ...]] = ("mass_scale", "damping_scale", "strength_scale")
 
     def check(self, prefix: str = "env.randomize") -> None:
-        for name in (*self.SCALES, "payload_kg"):
+        for name in (*self.SCALES, "payload_kg", "latency_s", "obs_noise_scale"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         for name in self.SCALES:
             _check(getattr(self, name)[0] > 0, f"{prefix}.{name}", f"scales must be > 0, got low {getattr(self, name)[0]}")
         _check(self.payload_kg[0] >= 0, f"{prefix}.payload_kg", f"must be >= 0 kg, got low {self.payload_kg[0]}")
+        _check(self.latency_s[0] >= 0, f"{prefix}.latency_s", f"must be >= 0 s, got low {self.latency_s[0]}")
+        _check(self.obs_noise_scale[0] >= 0, f"{prefix}.obs_noise_scale", f"must be >= 0, got low {self.obs_noise_scale[0]}")
         if self.friction is not None:
             _check_range(self.friction, f"{prefix}.friction")
             _check(self.friction[0] > 0, f"{prefix}.friction", f"must be > 0 (or null: the model's own), got low {self.friction[0]}")
         _check(self.num_models >= 1, f"{prefix}.num_models", f"must be >= 1, got {self.num_models}")
 
     @property
-    def enabled(self) -> bool:
-        """Whether any quantity is randomized (a range of width > 0, or a value other than the model's own)."""
+    def models_enabled(self) -> bool:
+        """Whether a model quantity is randomized (a range of width > 0, or a value other than the model's own)."""
         fixed = {"mass_scale": 1.0, "payload_kg": 0.0, "damping_scale": 1.0, "strength_scale": 1.0}
         return self.friction is not None or any(getattr(self, name) != (value, value) for name, value in fixed.items())
+
+    @property
+    def latency_enabled(self) -> bool:
+        """Whether an episode can have control latency."""
+        return self.latency_s[1] > 0
+
+    @property
+    def noise_enabled(self) -> bool:
+        """Whether an episode can have observation noise."""
+        return self.obs_noise_scale[1] > 0
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is randomized."""
+        return self.models_enabled or self.latency_enabled or self.noise_enabled
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +146,9 @@ class EnvConfig:
         _check(0 < self.max_abs_angle_rad <= math.pi, f"{prefix}.max_abs_angle_rad", f"must be in (0, pi], got {self.max_abs_angle_rad!r}")
         _check(self.min_foot_distance_m >= 0, f"{prefix}.min_foot_distance_m", f"must be >= 0, got {self.min_foot_distance_m!r}")
         self.randomize.check(f"{prefix}.randomize")
+        latency_limit = MAX_LATENCY_TICKS * self.control_dt_s
+        _check(self.randomize.latency_s[1] <= latency_limit * (1 + 1e-9), f"{prefix}.randomize.latency_s",
+               f"must be at most {MAX_LATENCY_TICKS} control ticks ({latency_limit:g} s), got high {self.randomize.latency_s[1]}")
 
     @property
     def substeps(self) -> int:

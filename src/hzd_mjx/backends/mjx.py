@@ -2,7 +2,9 @@
 
 One rollout = `lax.scan` over control ticks of [task tick -> `substeps` x `mjx.step`]; a population =
 `vmap(rollout)`; the caller jits it (alone, or fused with ES ask/tell into one generation program).
-Terminated rollouts are frozen (their state stops changing) and stop accumulating reward.
+Terminated rollouts are frozen (their state stops changing) and stop accumulating reward. With
+`env.randomize.latency_s` the servo controls of a tick reach the actuators later (`task.latency`), within the
+tick's physics steps; the observation noise is the task tick's (`task.noise`).
 
 Two things keep the controller's share of a tick small, neither changing a result: the policy's weights are
 split into their layers once per rollout and flattened again inside the tick, which XLA folds with the
@@ -26,7 +28,7 @@ from mujoco import mjx
 
 from hzd_mjx.backends import common
 from hzd_mjx.config import Config, ConfigError
-from hzd_mjx.task import core, episode as episode_lib
+from hzd_mjx.task import core, episode as episode_lib, latency
 
 
 # The mjx.Data fields a step reads as state (the rest it recomputes from them): what a frozen rollout keeps.
@@ -42,8 +44,9 @@ class MjxBackend:
     model: mujoco.MjModel | None = None
 
     def __post_init__(self) -> None:
-        if self.config.env.randomize.enabled:  # the seam: batched model fields drawn per episode (issue 28)
-            raise ConfigError("config: env.randomize: not implemented on the mjx backend yet (use train.backend=native)")
+        if self.config.env.randomize.models_enabled:  # the seam: batched model fields drawn per episode (issue 28)
+            raise ConfigError("config: env.randomize: the model quantities are not implemented on the mjx backend yet "
+                              "(use train.backend=native)")
         if self.model is None:
             self.model = common.make_training_model(self.config)
         self.index = common.ModelIndex.of(self.model)
@@ -78,19 +81,25 @@ class MjxBackend:
             return mjx.step(model, d)
 
         def tick(state, tick_index):
-            data, carry = state
+            data, carry, history = state
             finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
             robot = self._robot(data, tick_index)
             carry, servo, force = task.tick(ravel_pytree(layers)[0], carry, robot, episode, finite)
             stepped = data.replace(ctrl=data.ctrl.at[servo_ids].set(servo),
                                    xfrc_applied=data.xfrc_applied.at[pelvis, :3].set(force))
-            stepped = jax.lax.fori_loop(0, env.substeps, physics_step, stepped)
+            if history is None:
+                stepped = jax.lax.fori_loop(0, env.substeps, physics_step, stepped)
+            else:
+                history = latency.record(history, servo)
+                stepped = _delayed_steps(model, servo_ids, history, episode.latency_steps, env.substeps, stepped)
             frozen = {name: jax.tree.map(lambda new, old: jnp.where(carry.alive, new, old), getattr(stepped, name),
                                          getattr(data, name)) for name in STATE_FIELDS}
             data = stepped.replace(**frozen)
-            return (data, carry), (robot.pelvis_pos if record else None)
+            return (data, carry, history), (robot.pelvis_pos if record else None)
 
-        (_, carry), pelvis_path = jax.lax.scan(tick, (data, carry), jnp.arange(num_ticks))
+        # With latency on, the controls of the last ticks (`task.latency`), zero before the first.
+        history = jnp.zeros((latency.HISTORY, *servo_ids.shape)) if env.randomize.latency_enabled else None
+        (_, carry, _), pelvis_path = jax.lax.scan(tick, (data, carry, history), jnp.arange(num_ticks))
         return task.result(carry), pelvis_path
 
     def rollout_fn(self, thetas: jax.Array, keys: jax.Array) -> core.RolloutResult:
@@ -120,3 +129,16 @@ class MjxBackend:
             return jax.vmap(lambda t, e: self.single_rollout(t, e, num_ticks, record=True))(thetas, episodes)
 
         return run
+
+
+def _delayed_steps(model: mjx.Model, servo_ids: jax.Array, history: jax.Array, latency_steps: jax.Array,
+                   substeps: int, data: mjx.Data) -> mjx.Data:
+    """A tick's substeps physics steps with its servo controls delayed by latency_steps physics steps
+    (`task.latency`): history (HISTORY, 3, 10) as `latency.record` left it at this tick."""
+    early, late, split = latency.applied(history, latency_steps, substeps)
+
+    def step(j, d):
+        servo = jnp.where(j < split, early, late).astype(d.ctrl.dtype)
+        return mjx.step(model, d.replace(ctrl=d.ctrl.at[servo_ids].set(servo)))
+
+    return jax.lax.fori_loop(0, substeps, step, data)

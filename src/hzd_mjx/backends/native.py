@@ -31,7 +31,9 @@ Domain randomization (`env.randomize`): the backend draws a pool of randomized m
 `robot.randomize.make_pool`, seeded by train.seed) and `evaluate` gives each episode one, chosen by its key
 (`model_slots`); the numba tick's compiled rollouts step each simulation with its own model (`use_models`). The
 other loops step the batch's one model, so randomization needs the compiled rollouts. Off (the default),
-every simulation steps the nominal model, bit for bit as before.
+every simulation steps the nominal model, bit for bit as before. The episodes' control latency
+(`task.latency`) splits a tick's physics steps, which only the compiled rollouts do; their observation noise
+(`task.noise`) is the tick's, on every loop.
 
 The policy's parameters are split into their layers once per rollout (`layers`) and flattened again inside
 the jitted tick, where XLA folds the flatten with the policy's own unravel: the tick then reads each
@@ -122,7 +124,10 @@ class NativeBackend:
     def _make_pool(self) -> tuple[randomize.Randomized, ...]:
         """`env.randomize`'s pool of randomized models (empty when nothing is randomized), seeded by train.seed."""
         ranges = self.config.env.randomize
-        if not ranges.enabled:
+        if ranges.latency_enabled and self._sims is None:
+            raise ConfigError("config: env.randomize.latency_s: needs the numba tick's compiled rollouts "
+                              "(train.native_tick=numba and MuJoCo's library beside the mujoco package)")
+        if not ranges.models_enabled:
             return ()
         if self._sims is None:
             raise ConfigError("config: env.randomize: needs the numba tick's compiled rollouts (train.native_tick=numba "
@@ -286,6 +291,9 @@ class NativeBackend:
         if self._sims is not None and self._sims.randomized:
             raise RuntimeError("native backend: a rollout with a recorder or inject hook steps the nominal model; "
                                "call use_models(None) first")
+        if np.any(np.asarray(episodes.latency_steps) != 0):
+            raise RuntimeError("native backend: control latency needs the numba tick's compiled rollouts (no recorder "
+                               "or inject hook); this loop steps whole ticks")
         self.reset(qpos, qvel)
         if carry is None:
             carry = self.initial_carry(thetas, episodes)

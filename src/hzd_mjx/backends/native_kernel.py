@@ -35,44 +35,15 @@ from numba import types  # noqa: E402
 from numba.core import cgutils  # noqa: E402
 from numba.extending import intrinsic  # noqa: E402
 
-from hzd_mjx.hzd.controller import ControllerState  # noqa: E402
+from hzd_mjx.backends.native_carry import pack_carry, unpack_result  # noqa: E402, F401 (the backend's names)
 from hzd_mjx.kernel import core as kernel_core  # noqa: E402
 from hzd_mjx.kernel import episode as kernel_episode  # noqa: E402
+from hzd_mjx.kernel import latency  # noqa: E402
 from hzd_mjx.kernel.core import KernelSpec, Sim, make_spec, tick_time  # noqa: E402, F401 (the backend's names)
 from hzd_mjx.kernel.episode import Schedules, command_at, command_segment  # noqa: E402, F401
-from hzd_mjx.kernel.state import FLOAT, INT, RECORD, R_COLUMNS, SCRATCH, F, I, R  # noqa: E402
+from hzd_mjx.kernel.state import RECORD, R_COLUMNS, SCRATCH, F, I, R  # noqa: E402
 from hzd_mjx.robot.randomize import same_sizes  # noqa: E402
 from hzd_mjx.task import core  # noqa: E402
-
-_CONTROLLER_FIELDS = frozenset(f.name for f in dataclasses.fields(ControllerState))
-
-
-# ---------------------------------------------------------------------------------------------
-# Conversions from and to the JAX task's structs (once per rollout).
-
-
-def pack_carry(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
-    """A batched `core.Carry` -> (float state (N, FLOAT.size) float64, int state (N, INT.size) int64)."""
-    n = np.asarray(carry.alive).shape[0]
-    fs, ist = np.zeros((n, FLOAT.size)), np.zeros((n, INT.size), np.int64)
-    for rows, table, dtype in ((fs, FLOAT, np.float64), (ist, INT, np.int64)):
-        for name, size in table.fields:
-            owner = carry.controller if name in _CONTROLLER_FIELDS else carry
-            rows[:, table[name]] = np.asarray(getattr(owner, name)).astype(dtype).reshape(n, size)
-    return fs, ist
-
-
-def unpack_result(fs: np.ndarray, ist: np.ndarray, substeps: int) -> core.RolloutResult:
-    """`core.Task.result` of the packed state, as NumPy arrays."""
-    diverged = ist[:, I.diverged].astype(bool)
-    num_ticks = ist[:, I.num_ticks].astype(np.int32)
-    ticks = np.maximum(num_ticks, 1).astype(np.float32)
-    return core.RolloutResult(
-        total_return=np.where(diverged, core.WORST_RETURN, fs[:, F.total]).astype(np.float32),
-        length_steps=(num_ticks * substeps).astype(np.int32),
-        terms=(fs[:, FLOAT["terms"]] / ticks[:, None]).astype(np.float32),
-        diverged=diverged,
-    )
 
 
 episode_arrays = kernel_episode.schedules  # a batched Episode's `Schedules`
@@ -85,7 +56,7 @@ class RolloutState:
     thetas: np.ndarray  # (N, P) float32
     fs: np.ndarray  # (N, FLOAT.size) float64
     ist: np.ndarray  # (N, INT.size) int64
-    episode: tuple[np.ndarray, ...]  # `episode_arrays` (any 5-tuple of its arrays in its order)
+    episode: tuple[np.ndarray, ...]  # `episode_arrays` (any tuple of its arrays in its order)
 
 
 class Recording(NamedTuple):
@@ -432,12 +403,15 @@ def _sim(p, sizes):
 def _episode(clock, num_ticks, handles, p, spec, theta, row, ist, schedules, record, w):
     """One simulation, tick after tick: `tick_one` on its MjData's arrays (addresses p), a recorded row while
     the recording (this simulation's rows) has room, then `clock.substeps` physics steps (mj_step2,
-    mj_step1), until its robot is no longer alive or num_ticks have run. The clock the finite check compares
-    with accumulates as `NativeBackend`'s."""
+    mj_step1), with the episode's control latency (`kernel.latency`; its history starts at zero controls), until
+    its robot is no longer alive or num_ticks have run. The clock the finite check compares with accumulates as
+    `NativeBackend`'s."""
     spec, theta, row, ist, schedules, record, w = _unmanaged((spec, theta, row, ist, schedules, record, w))
     functions, model, data = handles.functions, p[P_MODEL], p[P_DATA]
+    servo_ids, latency_steps = spec.tables.servo_ids, int(schedules.latency_steps)
     sim = _sim(p, handles.sizes)
     time = np.zeros(1)  # mj_getState writes the simulation's time here
+    history = np.zeros((latency.HISTORY, servo_ids.shape[0], servo_ids.shape[1]))
     expected_time = clock.start_time
     for k in range(num_ticks):
         tick = clock.first_tick + k
@@ -448,8 +422,24 @@ def _episode(clock, num_ticks, handles, p, spec, theta, row, ist, schedules, rec
             record.length[0] = k + 1
         if not alive:
             break
-        _steps(clock.substeps, functions[_MJ_STEP1], functions[_MJ_STEP2], model, data)
+        if latency_steps == 0:
+            _steps(clock.substeps, functions[_MJ_STEP1], functions[_MJ_STEP2], model, data)
+        else:
+            _delayed_steps(clock.substeps, latency_steps, servo_ids, sim.ctrl, history, functions, model, data)
         expected_time += clock.substeps * clock.physics_dt
+
+
+@numba.njit(cache=True)
+def _delayed_steps(substeps, latency_steps, servo_ids, ctrl, history, functions, model, data):
+    """A tick's physics steps with its servo controls (in ctrl) delayed by latency_steps physics steps: history
+    (`latency.HISTORY`, 3, 10) the controls of the ticks before, updated."""
+    back, early = latency.split(latency_steps, substeps)
+    latency.record(servo_ids, ctrl, history)
+    if early > 0:
+        latency.apply(servo_ids, history, back + 1, ctrl)
+        _steps(early, functions[_MJ_STEP1], functions[_MJ_STEP2], model, data)
+    latency.apply(servo_ids, history, back, ctrl)
+    _steps(substeps - early, functions[_MJ_STEP1], functions[_MJ_STEP2], model, data)
 
 
 @numba.njit(cache=True)

@@ -67,6 +67,16 @@ def scenario_episodes(scenarios: Sequence[Scenario]) -> episode_lib.Episode:
     return jax.tree.map(lambda *rows: jnp.stack(rows), *[pad(e) for e in episodes])
 
 
+def with_values(episodes: episode_lib.Episode, values: Sequence[dict]) -> episode_lib.Episode:
+    """The batched episodes with row b's scalar fields set from values[b] ({field name: value}; each dict has the
+    same names)."""
+    if len(values) != episodes.latency_steps.shape[0]:
+        raise ValueError(f"simulate: {len(values)} episode values for {episodes.latency_steps.shape[0]} simulations")
+    names = values[0].keys() if values else ()
+    return episodes.replace(**{name: jnp.asarray([v[name] for v in values], getattr(episodes, name).dtype)
+                               for name in names})
+
+
 def _batched(episode: episode_lib.Episode, count: int) -> episode_lib.Episode:
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *x.shape)), episode)
 
@@ -129,7 +139,8 @@ class _Recorder:
 
 def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Config,
                    model: mujoco.MjModel | None = None, record_qpos: bool = False, num_threads: int = 0,
-                   tick: Tick = "numba", models: Sequence[mujoco.MjModel] | None = None) -> list[Trajectory]:
+                   tick: Tick = "numba", models: Sequence[mujoco.MjModel] | None = None,
+                   episode_values: Sequence[dict] | None = None) -> list[Trajectory]:
     """Runs the scenarios as one batch, one simulation each (its own duration, commands and pushes), every
     control tick recorded; each trajectory ends at its fall. theta: (P,) for all, or (N, P).
 
@@ -139,7 +150,8 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     (`robot.cassie.add_pd_actuators`), e.g. from another MJCF; None builds the project's model from
     config.env (variant and timestep). num_threads: 0 = all cores. models: numba tick only, the model each
     simulation steps with (e.g. `robot.randomize` copies of model, or of the project's model: the same sizes);
-    None: model for all.
+    None: model for all. episode_values: numba tick only, per simulation the `episode_lib.Episode` fields to set
+    (`with_values`: latency_steps, obs_noise_scale, noise_seed); None: the scenarios' own (no latency or noise).
     """
     scenarios = list(scenarios)
     if tick not in TICKS:
@@ -147,9 +159,11 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     backend = _backend(config, len(scenarios), model, tick, num_threads)
     ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
     thetas, episodes = _thetas(theta, len(scenarios)), scenario_episodes(scenarios)
+    if episode_values is not None:
+        episodes = with_values(episodes, episode_values)
     if tick == "jax":
-        if models is not None:
-            raise ValueError("simulate: models (one per simulation) need the numba tick")
+        if models is not None or episode_values is not None:
+            raise ValueError("simulate: models and episode_values (one per simulation) need the numba tick")
         recorders = [_Recorder(backend, jax.tree.map(lambda x: x[b], episodes), b, record_qpos)
                      for b in range(len(scenarios))]
         backend.rollout(thetas, episodes, int(ticks.max()), recorder=lambda *args: [r(*args) for r in recorders])

@@ -130,11 +130,15 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
     )
 
 
-def observation(cfg: PolicyConfig, state: ControllerState, robot: RobotState, command: jax.Array) -> jax.Array:
+def observation(cfg: PolicyConfig, state: ControllerState, robot: RobotState, command: jax.Array,
+                input_noise: jax.Array | None = None) -> jax.Array:
     """The policy's 12 inputs (policy.INPUT_NAMES order), normalised to [-0.5, 0.5] by cfg's ranges;
-    mirrored in left stance with `cfg.mirror_observation`."""
+    mirrored in left stance with `cfg.mirror_observation`. input_noise: (12,) added to the raw inputs (physical
+    units) before the mirror, as a sensor's error (`task.noise`); None: none."""
     rpy, rates, _ = _orientation(robot)
     raw = jnp.concatenate([jnp.asarray(command, rpy.dtype), state.avg_velocity, state.avg_error, rpy, rates])
+    if input_noise is not None:
+        raw = raw + jnp.asarray(input_noise, raw.dtype)
     if cfg.mirror_observation:  # left stance: what the mirrored robot, in right stance, would measure
         raw = jnp.where(state.stance == symmetry.LEFT, raw * jnp.asarray(policy_lib.MIRROR_SIGNS, raw.dtype), raw)
     return policy_lib.normalise(cfg, raw)
@@ -280,11 +284,13 @@ def tick(
     robot: RobotState,
     command: jax.Array,
     dt: float,
+    input_noise: jax.Array | None = None,
 ) -> tuple[ControllerState, PDTargets]:
     """Advances the controller to robot.time_s and returns the PD targets until the next tick.
 
     cfg and policy are static (close over them when jitting); theta (num_params,) the policy's flat
-    parameters; command (2,) desired (vx, vy) in the heading frame, m/s; dt the tick period, s.
+    parameters; command (2,) desired (vx, vy) in the heading frame, m/s; dt the tick period, s; input_noise
+    (12,) or None: the policy inputs' observation noise (`observation`); the regulators read the true state.
     """
     q, dq = _motor(robot)
     rpy, rates, velocity = _orientation(robot)
@@ -301,7 +307,7 @@ def tick(
         num_samples=state.num_samples + 1.0,
     )
     # 2. The policy, every tick.
-    outputs = policy.apply(theta, observation(policy.cfg, state, robot, command))
+    outputs = policy.apply(theta, observation(policy.cfg, state, robot, command, input_noise))
     params = decode(outputs, cfg)
     state = state.replace(params=params)
     # 3. Mid-step velocity v[k] and the foot-placement offsets, Eqs. (4, 5).

@@ -31,6 +31,12 @@ NUM_INPUTS = len(INPUT_NAMES)  # 12
 # Each input's sign under the robot's mirror in its sagittal plane (y -> -y): lateral velocities, roll and
 # yaw and their rates flip; forward velocities, pitch and its rate do not (`PolicyConfig.mirror_observation`).
 MIRROR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
+# The standard deviation of each raw input's observation noise at `env.randomize.obs_noise_scale` 1 (`task.noise`),
+# at the levels of Cassie's sensors: pelvis roll and pitch 0.01 rad and yaw 0.02 rad (the VectorNav VN-100 IMU's
+# attitude: 0.5 deg static, 1 deg dynamic; heading 2 deg), angular rates 0.05 rad/s (the gyros' white noise at
+# 1 kHz, about 0.002 rad/s, plus the pelvis' vibration at impacts and bias), velocities 0.05 m/s (estimated from
+# the leg encoders' kinematics and the IMU); the commands are exact (0).
+INPUT_NOISE_STD = np.array([0.0, 0.0, 0.05, 0.05, 0.05, 0.05, 0.01, 0.01, 0.02, 0.05, 0.05, 0.05])
 # The PolicyConfig range that normalises each input.
 _INPUT_RANGE_FIELDS = (
     "vx_range_mps", "vy_range_mps", "vx_range_mps", "vy_range_mps", "error_vx_range_mps", "error_vy_range_mps",

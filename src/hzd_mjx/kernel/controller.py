@@ -137,12 +137,15 @@ def accumulate(row, velocity, command):
 
 
 @numba.njit(cache=True, inline="always")
-def observation(cfg, row, stance, command, rpy, rates, input_low, input_span, out):
+def observation(cfg, row, stance, command, rpy, rates, noise, input_low, input_span, out):
     """The policy's 12 inputs (`hzd.policy.INPUT_NAMES`) into out, normalised by `hzd.policy.input_ranges`
-    (input_low, input_span = high - low); mirrored in left stance with `mirror_observation`."""
+    (input_low, input_span = high - low); noise (12,) added to the raw inputs before the mirror in left stance
+    (`mirror_observation`)."""
     out[0], out[1], out[2], out[3] = command[0], command[1], row[F.avg_velocity], row[F.avg_velocity + 1]
     out[4], out[5], out[6], out[7], out[8] = row[F.avg_error], row[F.avg_error + 1], rpy[0], rpy[1], rpy[2]
     out[9], out[10], out[11] = rates[0], rates[1], rates[2]
+    for k in range(out.shape[0]):
+        out[k] += noise[k]
     if cfg.mirror_observation and stance == sym.LEFT:
         for k in range(out.shape[0]):
             out[k] = out[k] * _OBS_SIGNS[k]
@@ -226,7 +229,8 @@ def gains(kp_base, kd_leg, kt, stance, w):
 @numba.njit(cache=True, inline="always")
 def tick(cfg, tables, theta, row, ist, robot, t, w):
     """Advances the controller to t and writes the PD targets (`hzd.types.PDTargets`: q_des, dq_des, kp, kd,
-    tau_ff) into w. Reads robot (`observation.Robot`), and from w: rpy, rates, velocity and command."""
+    tau_ff) into w. Reads robot (`observation.Robot`), and from w: rpy, rates, velocity, command and the policy
+    inputs' noise."""
     kp, input_low, input_span = tables.kp, tables.input_low, tables.input_span
     output_low, output_span = tables.output_low, tables.output_span
     layer_sizes, bias_offset, kernel_offset = tables.layer_sizes, tables.bias_offset, tables.kernel_offset
@@ -238,7 +242,7 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
     stance = ist[I.stance]
     tau = phase(cfg, row, t)
     accumulate(row, w[W.velocity], command)
-    observation(cfg, row, stance, command, w[W.rpy], w[W.rates], input_low, input_span, inputs)
+    observation(cfg, row, stance, command, w[W.rpy], w[W.rates], w[W.noise], input_low, input_span, inputs)
     policy.apply(theta, inputs, outputs, layer_sizes, bias_offset, kernel_offset)
     params.decode(outputs, output_low, output_span)
     capture_mid_step(cfg, row, ist, tau, outputs[KFP], command)
@@ -250,8 +254,9 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
 @numba.njit(cache=True)
 def tick_robot(cfg, tables, theta, row, ist, robot_row, time_s, command, w):
     """`hzd.controller.tick` for a robot given as a row (`state.ROBOT`) at time_s (s) and a command (2,), m/s:
-    `orientation`, then `tick`. The PD targets go into w (the export's entry point)."""
+    `orientation`, then `tick`, without observation noise. The PD targets go into w (the export's entry point)."""
     robot = observation_lib.robot_of_row(time_s, robot_row)
     orientation(robot, w)
+    w[W.noise] = 0.0
     w[W.command][0], w[W.command][1] = command[0], command[1]
     tick(cfg, tables, theta, row, ist, robot, time_s, w)

@@ -1,7 +1,7 @@
 """`task/core.py` compiled: one control tick of the walking task for one robot, composed from the kernel's
 modules as `task.core.Task.tick` composes the JAX ones: the backend's finite check, the robot state,
-Eq. (15) termination, the controller, the PD torque the reward scores, the servo controls, the push, the
-reward terms and totals.
+Eq. (15) termination, the policy inputs' noise, the controller, the PD torque the reward scores, the servo
+controls, the push, the reward terms and totals.
 
 `KernelSpec` holds everything constant (`make_spec`): its scalars (`KernelConfig`) and arrays
 (`KernelTables`).
@@ -18,7 +18,7 @@ import numpy as np
 from hzd_mjx.config import Config
 from hzd_mjx.hzd.params import output_bounds
 from hzd_mjx.hzd.policy import Policy, input_ranges
-from hzd_mjx.kernel import controller, episode, observation, pd, policy, reward, termination
+from hzd_mjx.kernel import controller, episode, noise, observation, pd, policy, reward, termination
 from hzd_mjx.kernel.state import F, F_COLUMNS, I, W
 from hzd_mjx.task import core
 from hzd_mjx.task import reward as reward_lib
@@ -228,6 +228,11 @@ def tick_one(tick, expected_time, sim_time, spec, theta, row, ist, schedules, si
     controller.orientation(robot, w)
     command[0], command[1] = episode.command_at(schedules, t)
     alive = not termination.terminated(cfg, rpy, robot.pelvis_pos, robot.foot_pos)
+    input_noise = w[W.noise]
+    if schedules.obs_noise_scale != 0.0:
+        noise.input_noise(schedules.noise_seed, tick, schedules.obs_noise_scale, input_noise)
+    else:
+        input_noise[:] = 0.0
     controller.tick(cfg, tables, theta, row, ist, robot, t, w)
     pd.pd_torque(w[W.q_des], w[W.dq_des], w[W.kp], w[W.kd], w[W.tau_ff], w[W.q], w[W.dq], torque_limit, torque)
     servo_controls(servo_ids, w, alive, ctrl)

@@ -1,4 +1,4 @@
-"""`task/episode.py` compiled: the command and push schedules of a rollout."""
+"""`task/episode.py` compiled: the command and push schedules of a rollout, its latency and noise settings."""
 
 from __future__ import annotations
 
@@ -16,19 +16,23 @@ class Schedules(NamedTuple):
     push_t_s: np.ndarray  # (K,) start of each push, s
     push_duration_s: np.ndarray  # (K,) s
     push_force_N: np.ndarray  # (K, 3) world-frame force on the pelvis, N
+    latency_steps: float  # () control latency, physics steps (a whole number)
+    obs_noise_scale: float  # () the observation noise's scale (a float32 value)
+    noise_seed: float  # () its seed (a uint32 value)
 
 
 def schedules(episodes) -> Schedules:
-    """The batched schedules (N, ...) of a batched `episode.Episode`, float64, C-contiguous."""
-    return Schedules(*(np.ascontiguousarray(np.asarray(x, np.float64)) for x in (
-        episodes.command_t_s, episodes.command, episodes.push_t_s, episodes.push_duration_s, episodes.push_force_N)))
+    """The batched schedules (N, ...) of a batched `episode.Episode`, float64 (exact for its int32, uint32 and
+    float32 fields), C-contiguous."""
+    return Schedules(*(np.ascontiguousarray(np.asarray(getattr(episodes, name), np.float64))
+                       for name in Schedules._fields))
 
 
 @numba.njit(cache=True, inline="always")
 def row(batch, b):
     """Simulation b's `Schedules` of batched ones."""
     return Schedules(batch.command_t_s[b], batch.command[b], batch.push_t_s[b], batch.push_duration_s[b],
-                     batch.push_force_N[b])
+                     batch.push_force_N[b], batch.latency_steps[b], batch.obs_noise_scale[b], batch.noise_seed[b])
 
 
 @numba.njit(cache=True, inline="always")

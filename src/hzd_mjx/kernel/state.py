@@ -76,6 +76,7 @@ SCRATCH = Fields("Scratch", (
     ("q", symmetry.NUM_MOTORS), ("dq", symmetry.NUM_MOTORS),
     ("start_role", symmetry.NUM_ROLE), ("mirror_role", symmetry.NUM_ROLE), ("end_role", symmetry.NUM_ROLE),
     ("alpha", symmetry.NUM_ROLE * bezier.NUM_COEFFS),  # (8, 6) row-major: role r's coefficient k at 6 r + k
+    ("noise", policy.NUM_INPUTS),  # the raw inputs' observation noise (`kernel.noise`), zeros without
     ("inputs", policy.NUM_INPUTS), ("outputs", params.NUM_OUTPUTS),
     ("tau_powers", bezier.NUM_COEFFS), ("rest_powers", bezier.NUM_COEFFS),  # tau**k, (1 - tau)**k
     ("role_q", symmetry.NUM_ROLE), ("role_dq", symmetry.NUM_ROLE),

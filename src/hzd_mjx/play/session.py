@@ -112,11 +112,11 @@ class Player:
         carry = self._start(self.thetas, episodes, d.qpos[None].copy(), d.qvel[None].copy(), d.site_xpos[None].copy(),
                             d.subtree_com[None].copy())
         state = self.kernel.start(self.thetas, carry, episodes)
-        cmd_t, cmd, push_t, push_dur, push_f = state.episode
+        cmd_t, cmd, push_t, push_dur, push_f, *rest = state.episode
         spare = NUM_KEY_PUSHES
         state.episode = (cmd_t, cmd, np.concatenate([push_t, np.full((1, spare), np.inf)], axis=1),
                          np.concatenate([push_dur, np.zeros((1, spare))], axis=1),
-                         np.concatenate([push_f, np.zeros((1, spare, 3))], axis=1))
+                         np.concatenate([push_f, np.zeros((1, spare, 3))], axis=1), *rest)
         self.state, self._first_key_push, self._next_key_push = state, push_t.shape[1], 0
         self._tick, self._expected_time, self._offset_s = 0, 0.0, offset_s
         self._push_xfrc[:] = 0.0

@@ -1,7 +1,8 @@
 """One control tick of the walking task for ONE robot: controller, PD targets, reward, termination.
 
 Both physics backends drive this same code: they read MuJoCo's arrays into a `RobotState`, call
-`Task.tick`, write the returned servo controls and push force, and advance physics `substeps` steps.
+`Task.tick`, write the returned servo controls and push force, and advance physics `substeps` steps (with the
+episode's control latency, `task.latency`, the controls reach the actuators later).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from hzd_mjx.hzd import controller as hzd_controller
 from hzd_mjx.hzd.pd import pd_torque
 from hzd_mjx.robot import names
 from hzd_mjx.task import episode as episode_lib
+from hzd_mjx.task import noise as noise_lib
 from hzd_mjx.task import reward as reward_lib
 from hzd_mjx.task import termination
 from hzd_mjx.types import PDTargets, RobotState
@@ -110,7 +112,7 @@ class Task:
         alive = carry.alive & ~diverged & ~termination.terminated(cfg.env, robot)
 
         controller, targets = hzd_controller.tick(cfg.controller, self.policy, theta, carry.controller, robot,
-                                                  command, cfg.env.control_dt_s)
+                                                  command, cfg.env.control_dt_s, self.input_noise(episode, robot))
         motor = jnp.asarray(names.MOTOR_IN_JOINTS)
         torque = pd_torque(targets, robot.joint_q[motor], robot.joint_dq[motor], self.torque_limit)
         terms = jnp.concatenate([reward_lib.reward_terms(cfg.reward, robot, command, torque),
@@ -128,6 +130,14 @@ class Task:
         servo = jnp.where(alive, servo_controls(targets), 0.0)
         force = jnp.where(alive, episode_lib.push_force_at(episode, robot.time_s), 0.0)
         return carry, servo, force
+
+    def input_noise(self, episode: episode_lib.Episode, robot: RobotState) -> jax.Array | None:
+        """(12,) the policy inputs' observation noise at robot.time_s (`task.noise`, the tick index from the
+        float32 clock), or None where `env.randomize.obs_noise_scale` is off (the tick then has no noise term)."""
+        if not self.config.env.randomize.noise_enabled:
+            return None
+        tick = jnp.round(robot.time_s / jnp.float32(self.config.env.control_dt_s)).astype(jnp.int32)
+        return noise_lib.input_noise(episode.noise_seed, tick, episode.obs_noise_scale)
 
     def result(self, carry: Carry) -> RolloutResult:
         ticks = jnp.maximum(carry.num_ticks, 1).astype(jnp.float32)

@@ -1,4 +1,5 @@
-"""One episode's randomness: initial-pose noise, the command schedule and the push schedule.
+"""One episode's randomness: initial-pose noise, the command schedule, the push schedule, its control latency and
+observation noise (`env.randomize`).
 
 Everything a rollout draws comes from one key through `sample_episode`, on every backend, so two rollouts
 with the same key (the two members of an antithetic ES pair) see the same start, commands and pushes.
@@ -31,6 +32,9 @@ class Episode:
     push_t_s: jax.Array  # (K,) start of each push
     push_duration_s: jax.Array  # (K,)
     push_force_N: jax.Array  # (K, 3) world-frame force on the pelvis
+    latency_steps: jax.Array  # () int32, control latency in physics steps (`task.latency`); 0: none
+    obs_noise_scale: jax.Array  # () float32, observation noise times hzd.policy.INPUT_NOISE_STD (`task.noise`)
+    noise_seed: jax.Array  # () uint32, the observation noise's seed
 
 
 NOISY_MOTOR_INDEX = np.array([i for i, j in enumerate(names.MOTOR_JOINTS) if not j.endswith("foot")])
@@ -61,7 +65,26 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
         push_t_s=jax.random.uniform(key_push_t, (1,), minval=cfg.push_time_range_s[0], maxval=cfg.push_time_range_s[1]),
         push_duration_s=jnp.full((1,), cfg.push_duration_s),
         push_force_N=force[None, :],
+        **_sensing(key, cfg),
     )
+
+
+SENSING_STREAM = 0x73656E73  # fold_in data of the latency and noise draws ("sens"): the other draws are kept
+
+
+def latency_steps(latency_s, physics_dt_s: float):
+    """A latency in whole physics steps (int32, rounded), as an episode holds it."""
+    return jnp.round(jnp.asarray(latency_s, jnp.float32) / jnp.float32(physics_dt_s)).astype(jnp.int32)
+
+
+def _sensing(key: jax.Array, cfg: EnvConfig) -> dict:
+    """The episode's latency_steps, obs_noise_scale and noise_seed, from a key folded from the episode's."""
+    key_latency, key_scale, key_seed = jax.random.split(jax.random.fold_in(key, SENSING_STREAM), 3)
+    ranges = cfg.randomize
+    latency = jax.random.uniform(key_latency, minval=ranges.latency_s[0], maxval=ranges.latency_s[1])
+    scale = jax.random.uniform(key_scale, minval=ranges.obs_noise_scale[0], maxval=ranges.obs_noise_scale[1])
+    return {"latency_steps": latency_steps(latency, cfg.physics_dt_s), "obs_noise_scale": scale,
+            "noise_seed": jax.random.bits(key_seed, (), jnp.uint32)}
 
 
 MODEL_SLOT_STREAM = 0x6D6F6465  # fold_in data of the model draw ("mode"): the episode's other draws are kept
@@ -74,7 +97,7 @@ def model_slot(key: jax.Array, num_models: int) -> jax.Array:
 
 
 def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
-    """An evaluation episode without noise: commands (S, 3) rows [t, vx, vy]; pushes (K, 5) [t, dur, fx, fy, fz]."""
+    """An evaluation episode without noise or latency: commands (S, 3) rows [t, vx, vy]; pushes (K, 5) [t, dur, fx, fy, fz]."""
     commands = np.asarray(commands, dtype=np.float32).reshape(-1, 3)
     pushes = np.asarray(pushes, dtype=np.float32).reshape(-1, 5)
     if pushes.shape[0] == 0:
@@ -87,6 +110,9 @@ def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
         push_t_s=jnp.asarray(pushes[:, 0]),
         push_duration_s=jnp.asarray(pushes[:, 1]),
         push_force_N=jnp.asarray(pushes[:, 2:5]),
+        latency_steps=jnp.zeros((), jnp.int32),
+        obs_noise_scale=jnp.zeros((), jnp.float32),
+        noise_seed=jnp.zeros((), jnp.uint32),
     )
 
 
