@@ -254,3 +254,25 @@ def test_the_tick_by_tick_loops_refuse_latency(delayed):
         backend.rollout(_theta(config)[None], episodes, 5, recorder=lambda *args: None)
     with pytest.raises(ConfigError, match="env.randomize.latency_s"):
         NativeBackend(config, 1, 1, model=backend.model, tick="numba", compiled=False)
+
+
+def test_mjx_applies_the_same_latency_and_noise_as_the_native_backend():
+    """MJX (float32) against the native compiled rollouts (float64), with latency and noise: the pelvis paths
+    agree over 0.2 s, closer than to the native rollouts without latency and noise."""
+    from hzd_mjx.backends.mjx import MjxBackend
+
+    ticks = 200
+    config = config_lib.load_config(None, ["env.randomize.latency_s=[0.0015, 0.0015]", *NOISE,
+                                           "train.native_tick=numba", f"env.episode_steps={2 * ticks}"])
+    mjx_backend = MjxBackend(config)
+    thetas = np.tile(_theta(config), (2, 1))
+    episodes = jax.vmap(mjx_backend.task.sample_episode)(jax.random.split(jax.random.PRNGKey(8), 2))
+    assert np.all(np.asarray(episodes.latency_steps) == 3)
+    _, mjx_path = mjx_backend.record_fn(jnp.asarray(thetas), episodes, ticks)
+    native = NativeBackend(config, 2, 1, model=mjx_backend.model, tick="numba")
+    errors = []
+    for eps in (episodes, episodes.replace(latency_steps=jnp.zeros(2, jnp.int32), obs_noise_scale=jnp.zeros(2))):
+        run = native.run_recorded(thetas, eps, ticks, capacity=ticks)
+        assert np.all(run.recording.length == ticks)
+        errors.append(np.abs(np.asarray(mjx_path) - run.recording.state[:, :, :3]).max())
+    assert errors[0] < 0.005 and errors[0] < errors[1], errors

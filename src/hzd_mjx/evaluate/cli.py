@@ -10,8 +10,9 @@ from the fixed_speed run) and floquet (multipliers of the step-to-step return ma
 takes built-in names, scenario JSON files (format: `hzd_mjx.evaluate.scenarios`) and analysis
 names; --skip leaves names out; --quick skips push_search and floquet, the slow parts.
 --randomize N also runs each selected scenario on N randomized models (link masses, a pelvis payload,
-floor friction, joint damping, motor strength: `evaluate.robustness.EVAL_RANDOMIZE`) drawn from
---randomize-seed, on the numba tick: report.json's "randomized" section and randomized/<scenario>.png.
+floor friction, joint damping, motor strength), each run with its own control latency and observation noise
+(`evaluate.robustness.EVAL_RANDOMIZE`), drawn from --randomize-seed, on the numba tick: report.json's
+"randomized" section and randomized/<scenario>.png.
 Evaluation always runs at the paper's rates (physics 0.0005 s, control 0.001 s) on the full
 collision model, by default on the numba kernel that trains, in batches (--tick jax: the JAX
 reference tick, task by task). Exit status: 0 done, 1 some task failed (see report.json "errors"),

@@ -126,7 +126,7 @@ def plot_push_search(results: dict[str, dict], path: str | pathlib.Path) -> path
 
 def plot_survival_vs_values(values: list[dict], survived: list[bool], path: str | pathlib.Path,
                             title: str = "") -> pathlib.Path:
-    """Survival (1) or fall (0) of each run against each drawn value (`robot.randomize.draw_values`: one panel
+    """Survival (1) or fall (0) of each run against each drawn value (a model's and the run's own: one panel
     per quantity that has values), points jittered a little in height so that equal outcomes stay apart."""
     names = [name for name in values[0] if any(v[name] is not None for v in values)] if values else []
     figure, axes = _figure(1, max(1, len(names)), 2.6 * max(1, len(names)), 2.8)

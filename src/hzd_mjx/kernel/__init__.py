@@ -12,6 +12,8 @@ Each module mirrors its JAX namesake one for one and computes the same equations
     controller   hzd/controller.py    one controller tick: swap, policy, mid-step capture, targets
     observation  task/observation.py  the robot state from MuJoCo's arrays
     episode      task/episode.py      the command and push schedules
+    noise        task/noise.py        the policy inputs' observation noise (counter-based, the same bits)
+    latency      task/latency.py      the control history a delayed tick's physics steps apply
     termination  task/termination.py  Eq. (15)
     reward       task/reward.py       Eqs. (13, 14) and the step terms
     core         task/core.py         one robot's whole tick, composed from the above

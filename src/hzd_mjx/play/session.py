@@ -136,7 +136,7 @@ class Player:
             cmd_t, cmd = self.state.episode[0][0], self.state.episode[1][0]
             cmd[cmd_t <= t] = (state.vx, state.vy)  # every started row: the one in force may be any of them
         if state.push_N is not None:
-            _, _, push_t, push_dur, push_f = self.state.episode
+            _, _, push_t, push_dur, push_f, *_ = self.state.episode
             row = self._first_key_push + self._next_key_push
             push_t[0, row], push_dur[0, row], push_f[0, row] = t, keys_lib.PUSH_DURATION_S, state.push_N
             self._next_key_push = (self._next_key_push + 1) % NUM_KEY_PUSHES
