@@ -141,7 +141,7 @@ def _untrained_checkpoint(run_dir: pathlib.Path) -> pathlib.Path:
 
 
 def test_gate_passes_for_the_shipped_policy_and_fails_for_an_untrained_one(tmp_path):
-    shipped = gates.run_gate(str(ROOT / "checkpoints" / "cassie_walk" / "gen_000260"))
+    shipped = gates.run_gate(str(ROOT / "checkpoints" / "cassie_walk" / "best"))
     assert shipped["passed"] and shipped["num_pass"] == shipped["num_total"] == len(gates.PAPER_SUITE) == 12
     assert shipped["score"][:2] == [12, 1.0] and -1.0 < shipped["score"][2] < 0.0
     assert shipped["scenarios"]["speed_vx_+1.0"]["vy_error_mps"] < 0.15

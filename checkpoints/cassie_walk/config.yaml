@@ -2,7 +2,7 @@ env:
   model_variant: feet
   physics_dt_s: 0.001
   control_dt_s: 0.002
-  episode_steps: 15000
+  episode_steps: 5000
   solver_iterations: 4
   ls_iterations: 8
   command_vx_range:
@@ -11,7 +11,7 @@ env:
   command_vy_range:
   - -0.3
   - 0.3
-  command_resample_s: 3.0
+  command_resample_s: 0.0
   init_joint_noise_rad: 0.02
   init_height_noise_m: 0.01
   push_probability: 0.0
@@ -29,7 +29,7 @@ env:
   min_foot_distance_m: 0.05
 reward:
   vx: 0.2
-  vy: 0.3
+  vy: 0.15
   height: 0.1
   torque: 0.1
   com: 0.1
@@ -47,17 +47,17 @@ reward:
   foot_distance_target_m: 0.27
   foot_distance_scale: 100.0
   alive_bonus: 0.0
-  step_vx: 0.5
-  step_vy: 1.0
-  step_velocity_scale: 20.0
+  step_vx: 0.0
+  step_vy: 0.0
+  step_velocity_scale: 10.0
 controller:
   step_time_s: 0.35
   touchdown_swap: false
   touchdown_height_m: 0.02
   step_end_posture: nominal
   lateral_derivative: mid_step
-  width_leak: 0.15
-  lean_leak: 0.15
+  width_leak: 0.0
+  lean_leak: 0.0
   kp:
   - 400.0
   - 400.0
@@ -152,10 +152,10 @@ policy:
   mirror_observation: true
 es:
   population_size: 128
-  sigma: 0.02
+  sigma: 0.03
   sigma_decay: 1.0
   sigma_min: 0.001
-  learning_rate: 0.01
+  learning_rate: 0.02
   learning_rate_decay: 1.0
   learning_rate_min: 0.0
   weight_decay: 0.005
@@ -165,7 +165,45 @@ train:
   backend: native
   num_generations: 2000
   seed: 0
-  checkpoint_every: 2
+  checkpoint_every: 10
   keep_checkpoints: 50
   num_threads: 0
+  native_tick: numba
   init_params: ''
+  stages:
+  - name: walk-5s
+    until:
+      mean_episode_s: 4.0
+      for_generations: 3
+    overrides: {}
+  - name: walk-10s
+    until:
+      mean_episode_s: 8.5
+      for_generations: 3
+    overrides:
+      env.episode_steps: 10000
+  - name: commands-15s
+    until:
+      mean_episode_s: 12.0
+      for_generations: 3
+    overrides:
+      env.episode_steps: 15000
+      env.command_resample_s: 5.0
+      reward.vy: 0.3
+      train.gate_every: 10
+  - name: tracking
+    until: null
+    overrides:
+      env.episode_steps: 15000
+      env.command_resample_s: 3.0
+      reward.vy: 0.3
+      reward.step_vx: 0.5
+      reward.step_vy: 1.0
+      reward.step_velocity_scale: 20.0
+      controller.width_leak: 0.15
+      controller.lean_leak: 0.15
+      es.sigma: 0.02
+      train.checkpoint_every: 2
+      train.gate_every: 4
+  gate_every: 0
+  stop_when: paper_suite
