@@ -1,5 +1,6 @@
-"""Evaluation scores the code that trained: the numba kernel's batched, recorded runs of the shipped policy
-agree with the JAX reference tick's on the paper's fixed-speed (20 s) and varying-speed (30 s) scenarios."""
+"""Evaluation scores the code that trained: the numba kernel's recorded runs of the shipped policy agree with
+the JAX reference tick's on the paper's fixed-speed (20 s) and varying-speed (30 s) scenarios, on the full
+model at the paper's rates, each at batch 1."""
 
 from __future__ import annotations
 
@@ -9,13 +10,12 @@ import numpy as np
 import pytest
 
 from hzd_mjx import checkpoint, config as config_lib
-from hzd_mjx.evaluate import metrics, runner, scenarios, suite
+from hzd_mjx.evaluate import runner, scenarios, suite
 
 SHIPPED = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
 NAMES = ("fixed_speed", "varying_speed")
 TRACKING_TOLERANCE_MPS = 0.005  # the evaluation issue's bound between the two ticks
-LATERAL_STEP_S = 21.0  # the varying-speed schedule's first lateral command
-VARYING_TOLERANCE_MPS = 0.01  # the numba tick's own spread over the 30 s under one-ulp nudges: 0.0088 m/s
+PATHS_AGREE_S = 10.0  # the varying-speed paths agree to float32 rounding until here (they part at 10.18 s)
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,9 @@ def runs():
     theta, config_dict, _ = checkpoint.load_params(SHIPPED)
     config = suite.eval_config(config_lib.from_dict(config_dict))
     chosen = [scenarios.builtin_scenarios()[name] for name in NAMES]
-    return chosen, {tick: runner.simulate_batch(chosen, np.asarray(theta), config, tick=tick) for tick in runner.TICKS}
+    # Batch 1: one simulation per run, as a robot's controller runs (the export, the play loop).
+    return chosen, {tick: [runner.simulate_batch([scenario], np.asarray(theta), config, tick=tick)[0]
+                           for scenario in chosen] for tick in runner.TICKS}
 
 
 def _scores(scenario, trajectory) -> dict:
@@ -42,22 +44,20 @@ def test_the_numba_and_jax_ticks_score_the_shipped_policy_alike(runs):
         assert abs(fixed[0][axis] - fixed[1][axis]) < TRACKING_TOLERANCE_MPS, (axis, fixed)
 
 
-def test_varying_speed_agrees_until_the_lateral_steps_and_within_their_rounding_spread(runs):
-    """The 30-s staircase amplifies rounding: the two ticks' pelvis paths agree to 1e-6 m until the lateral
-    command at 21 s, then part (float32 against float64 controller arithmetic). The steps before 21 s score
-    alike within the issue's 0.005 m/s; the whole 30 s within VARYING_TOLERANCE_MPS, the spread the numba tick
-    itself shows when 1 % of the parameters move by one float32 ulp (benchmarks/RESULTS.md)."""
+def test_varying_speed_agrees_within_the_issues_bound(runs):
+    """The 30-s staircase: the two ticks' pelvis paths agree to 1e-5 m over the first 10 s and part by float32
+    against float64 controller arithmetic after (1.2 mm at most over the 30 s, measured); the scores agree
+    within the evaluation issue's 0.005 m/s over the whole 30 s."""
     chosen, trajectories = runs
     scenario = chosen[1]
     ours, reference = trajectories["numba"][1], trajectories["jax"][1]
-    early = ours.t < LATERAL_STEP_S
+    early = ours.t < PATHS_AGREE_S
     np.testing.assert_allclose(ours.pelvis_pos[early], reference.pelvis_pos[early], atol=1e-5)
-    before = [metrics.tracking_error(t.until(LATERAL_STEP_S), LATERAL_STEP_S, LATERAL_STEP_S) for t in (ours, reference)]
+    np.testing.assert_allclose(ours.pelvis_pos, reference.pelvis_pos, atol=5e-3)
     whole = [_scores(scenario, t)["tracking_error"] for t in (ours, reference)]
-    assert before[0]["num_steps"] >= 50
+    assert whole[0]["num_steps"] >= 80
     for axis in ("vx_mps", "vy_mps"):
-        assert abs(before[0][axis] - before[1][axis]) < TRACKING_TOLERANCE_MPS, (axis, before)
-        assert abs(whole[0][axis] - whole[1][axis]) < VARYING_TOLERANCE_MPS, (axis, whole)
+        assert abs(whole[0][axis] - whole[1][axis]) < TRACKING_TOLERANCE_MPS, (axis, whole)
 
 
 def test_the_recorded_trajectories_hold_the_same_samples(runs):

@@ -172,10 +172,15 @@ def test_the_stride_map_fit_recovers_a_known_linear_map():
     assert 0.7 < measured < 0.9  # the slowest mode's 0.86 dominates the norm's decay
 
 
+# How far one push seed's stride-map fit lies from another's: over five seeds of 16 pushes at 0.5 m/s the fits
+# of the policy shipped before the recipe spread over 0.768-0.834 (benchmarks/RESULTS.md, floquet_decay.py).
+FIT_SPREAD = 0.07
+
+
 def test_the_shipped_gaits_full_state_multiplier_agrees_with_the_stride_map_measured_from_pushes():
     """Issue 25 on the shipped policy at 0.5 m/s: the full-state finite-difference map (chart on the constraint
     manifold, fixed point within tolerance) and the stride map fitted to 8 small pushes (10-20 N, 0.1 s) give
-    the same largest |multiplier| to within 0.03, below 1 (stable), and the pushes' deviations shrink."""
+    the same largest |multiplier| to within FIT_SPREAD, below 1 (stable), and the pushes' deviations shrink."""
     import pathlib
 
     from hzd_mjx import checkpoint, config as config_lib
@@ -190,7 +195,7 @@ def test_the_shipped_gaits_full_state_multiplier_agrees_with_the_stride_map_meas
     assert not np.isnan(data.pushed).any()
     fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
     assert analysis["max_abs"] < 1.0 and fit["max_abs"] < 1.0 and measured < 1.0
-    assert abs(analysis["max_abs"] - fit["max_abs"]) < 0.03, (analysis["max_abs"], fit["max_abs"])
+    assert abs(analysis["max_abs"] - fit["max_abs"]) < FIT_SPREAD, (analysis["max_abs"], fit["max_abs"])
 
 
 def test_the_stride_map_fit_on_a_forced_damped_oscillator_simulated_in_mujoco():
