@@ -41,19 +41,6 @@ def _theta(config) -> np.ndarray:
 # Config and draws.
 
 
-@pytest.mark.parametrize("override, key", [
-    ("env.randomize.latency_s=[-0.001, 0.001]", "env.randomize.latency_s"),
-    ("env.randomize.latency_s=[0, 0.005]", "env.randomize.latency_s"),  # more than 2 ticks of 2 ms
-    ("env.randomize.latency_s=[0.002, 0.001]", "env.randomize.latency_s"),
-    ("env.randomize.obs_noise_scale=[-1, 1]", "env.randomize.obs_noise_scale"),
-    ("env.randomize.obs_noise_scale=1", "env.randomize.obs_noise_scale"),
-])
-def test_bad_values_are_one_line_naming_the_key(override, key):
-    with pytest.raises(ConfigError) as error:
-        config_lib.load_config("smoke", [override])
-    assert len(str(error.value).splitlines()) == 1 and key in str(error.value)
-
-
 def test_which_backends_take_latency_and_noise():
     config = config_lib.load_config("smoke", [*LATENCY, *NOISE])
     assert config.env.randomize.enabled and not config.env.randomize.models_enabled

@@ -54,7 +54,11 @@ def _motor_dofs(model) -> np.ndarray:
     ("env.randomize.damping_scale=[-1, 2]", "env.randomize.damping_scale"),
     ("env.randomize.strength_scale=[1]", "env.randomize.strength_scale"),
     ("env.randomize.num_models=0", "env.randomize.num_models"),
-    ("env.randomize.latency_s=[0, 0.005]", "env.randomize.latency_s"),
+    ("env.randomize.latency_s=[-0.001, 0.001]", "env.randomize.latency_s"),
+    ("env.randomize.latency_s=[0, 0.005]", "env.randomize.latency_s"),  # more than 2 ticks of 2 ms
+    ("env.randomize.latency_s=[0.002, 0.001]", "env.randomize.latency_s"),
+    ("env.randomize.obs_noise_scale=[-1, 1]", "env.randomize.obs_noise_scale"),
+    ("env.randomize.obs_noise_scale=1", "env.randomize.obs_noise_scale"),
 ])
 def test_bad_values_are_one_line_naming_the_key(override, key):
     with pytest.raises(ConfigError) as error:
