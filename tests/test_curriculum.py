@@ -132,8 +132,8 @@ def test_stages_in_one_run_and_resume_across_a_stage_change(tmp_path, capsys):
         (r["generation"], r["stage_index"]) for r in records]
 
 
-def _untrained_checkpoint(run_dir: pathlib.Path) -> pathlib.Path:
-    config = config_lib.load_config("walk", ["policy.mirror_observation=true"])
+def _untrained_checkpoint(run_dir: pathlib.Path, *overrides: str) -> pathlib.Path:
+    config = config_lib.load_config("walk", ["policy.mirror_observation=true", *overrides])
     from hzd_mjx.hzd.policy import make_policy
 
     mean = make_policy(config.policy).init(jax.random.PRNGKey(0))
@@ -161,6 +161,40 @@ def test_judge_applies_each_target():
     verdict = gates.judge(report)
     failing = sorted(name for name, s in verdict["scenarios"].items() if not s["pass"])
     assert failing == ["speed_vx_+1.0", "varying_speed"] and verdict["num_pass"] == 10 and not verdict["passed"]
+
+
+def test_judge_counts_the_robustness_check_as_one_more_entry():
+    walked = {"fell": False, "survived_s": 15.0, "duration_s": 15.0, "tracking_error": {"vx_mps": 0.05, "vy_mps": 0.05}}
+    report = {name: walked for name in gates.PAPER_SUITE}
+    robust = gates.judge(report, randomized={"survival_rate": 0.96, "num_models": 50, "required": 0.95})
+    assert robust["passed"] and robust["num_pass"] == robust["num_total"] == 13
+    assert robust["score"][1] == pytest.approx((12 + 0.96) / 13, abs=1e-6)
+    fragile = gates.judge(report, randomized={"survival_rate": 0.9, "num_models": 50, "required": 0.95})
+    failing = [name for name, s in fragile["scenarios"].items() if not s["pass"]]
+    assert failing == [gates.ROBUST_ENTRY] and fragile["num_pass"] == 12 and not fragile["passed"]
+    assert gates.score_key(fragile) < gates.score_key(robust)
+
+
+def test_a_gate_with_gate_randomize_runs_the_randomized_models(tmp_path):
+    """train.gate_randomize, read from the checkpoint's config, adds fixed_speed on that many randomized models:
+    an untrained policy falls on every one (and fails the nominal suite)."""
+    record = gates.run_gate(str(_untrained_checkpoint(tmp_path / "untrained", "train.gate_randomize=3",
+                                                      "train.gate_survival=0.5")))
+    entry = record["scenarios"][gates.ROBUST_ENTRY]
+    assert entry == {"pass": False, "survival_rate": 0.0, "num_models": 3, "required": 0.5}
+    assert record["num_total"] == len(gates.PAPER_SUITE) + 1 and not record["passed"]
+
+
+@pytest.mark.parametrize("override, message", [
+    ("train.gate_randomize=-1", "config: train.gate_randomize: must be >= 0"),
+    ("train.gate_survival=0", "config: train.gate_survival: must be in (0, 1]"),
+    ("train.gate_survival=1.5", "config: train.gate_survival: must be in (0, 1]"),
+    ("train.gate_randomize_seed=-2", "config: train.gate_randomize_seed: must be in [0, 2^63)"),
+])
+def test_bad_gate_randomize_settings_fail_with_one_line(override, message):
+    with pytest.raises(config_lib.ConfigError) as error:
+        config_lib.load_config("smoke", [override])
+    assert str(error.value).startswith(message) and "\n" not in str(error.value)
 
 
 def _fake_gate(checkpoint_dir: str) -> dict:

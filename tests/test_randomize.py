@@ -76,10 +76,10 @@ def test_randomization_loads_saves_and_says_whether_it_is_on(tmp_path):
     assert config_lib.load_config("smoke", ["env.randomize.friction=null"]).env.randomize.friction is None
 
 
-@pytest.mark.parametrize("override, key", [("train.native_tick=jax", "train.native_tick"), ("train.backend=mjx", "train.backend")])
-def test_randomization_needs_the_numba_tick(override, key):
-    with pytest.raises(ConfigError, match=key):
-        config_lib.load_config("smoke", [*RANDOMIZE, override])
+def test_randomization_needs_the_numba_tick_on_the_native_backend():
+    with pytest.raises(ConfigError, match="train.native_tick"):
+        config_lib.load_config("smoke", [*RANDOMIZE, "train.native_tick=jax"])
+    assert config_lib.load_config("smoke", [*RANDOMIZE, "train.native_tick=jax", "train.backend=mjx"])  # batched fields
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,6 +216,35 @@ def test_without_randomization_every_simulation_steps_the_nominal_model(randomiz
     backend.evaluate(_thetas(config, 2), jax.random.split(jax.random.PRNGKey(1), 2))
     assert backend.pool == () and not backend.sims.randomized
     assert all(int(a) == backend.model._address for a in backend.sims.pointers[:, native_kernel.P_MODEL])
+
+
+def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
+    """MJX (float32; the pool as batched mjx.Model leaves) against the native compiled rollouts (float64) on the
+    same keys: the same pool and slots, and pelvis paths that agree over 0.2 s, closer than to the native
+    rollouts on the nominal model."""
+    from hzd_mjx.backends.mjx import MjxBackend
+
+    ticks = 200
+    config = config_lib.load_config(None, [*RANDOMIZE, "train.native_tick=numba", f"env.episode_steps={2 * ticks}"])
+    mjx_backend = MjxBackend(config)
+    native = NativeBackend(config, 2, 1, model=mjx_backend.model, tick="numba")
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    slots = np.asarray(mjx_backend.model_slots(keys))
+    np.testing.assert_array_equal(slots, native.model_slots(keys))
+    assert [entry.values for entry in mjx_backend.pool] == [entry.values for entry in native.pool]
+    varying = {jax.tree_util.keystr(path) for i, (path, _) in enumerate(jax.tree_util.tree_flatten_with_path(
+        mjx_backend.mjx_model)[0]) if i in mjx_backend._pool.varying}
+    assert {".body_mass", ".geom_friction", ".dof_damping", ".actuator_gainprm", ".jnt_actfrcrange"} <= varying
+    episodes = native.episodes(keys)
+    thetas = _thetas(config, 2)
+    _, mjx_path = mjx_backend.record_fn(jax.numpy.asarray(thetas), episodes, ticks, jax.numpy.asarray(slots))
+    errors = []
+    for models in ([native.pool[s].model for s in slots], None):
+        native.use_models(models)
+        run = native.run_recorded(thetas, episodes, ticks, capacity=ticks)
+        assert np.all(run.recording.length == ticks)
+        errors.append(np.abs(np.asarray(mjx_path) - run.recording.state[:, :, :3]).max())
+    assert errors[0] < 0.005 and errors[0] < errors[1], errors
 
 
 def test_the_jax_tick_refuses_randomization():

@@ -76,9 +76,7 @@ class Config:
             _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
         randomize = self.env.randomize
-        if randomize.models_enabled:  # the pool of models is stepped by the numba tick's compiled rollouts only
-            _check(self.train.backend != "mjx", "train.backend",
-                   "env.randomize's model quantities are not implemented on the mjx backend yet (use train.backend=native)")
+        if randomize.models_enabled and self.train.backend != "mjx":  # native: the numba tick's compiled rollouts
             _check(self.train.native_tick == "numba", "train.native_tick",
                    "env.randomize needs train.native_tick=numba (the jax tick steps one model for the whole batch)")
         if randomize.latency_enabled and self.train.backend != "mjx":  # the physics steps split within a tick

@@ -434,6 +434,11 @@ class TrainConfig:
     # its own (e.g. 0 while nothing can pass yet, then every few generations).
     gate_every: int = 0
     stop_when: str = "never"  # 'paper_suite': the run ends at the first gate that passes
+    # > 0: the gate also runs `fixed_speed` on this many randomized models (`evaluate.robustness.EVAL_RANDOMIZE`,
+    # seed gate_randomize_seed), which passes when at least gate_survival of them walk to the end (`gates`).
+    gate_randomize: int = 0
+    gate_randomize_seed: int = 1  # keep it apart from the evaluation's default seed (0), the held-out check
+    gate_survival: float = 0.95
 
     def check(self, prefix: str = "train") -> None:
         _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
@@ -444,6 +449,9 @@ class TrainConfig:
         _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
         _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
         _check(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
+        _check(self.gate_randomize >= 0, f"{prefix}.gate_randomize", "must be >= 0 (0 = no randomized check)")
+        _check(0 <= self.gate_randomize_seed < 2**63, f"{prefix}.gate_randomize_seed", "must be in [0, 2^63)")
+        _check(0.0 < self.gate_survival <= 1.0, f"{prefix}.gate_survival", f"must be in (0, 1], got {self.gate_survival}")
         _check(self.stop_when in STOP_WHEN, f"{prefix}.stop_when", f"expected one of {', '.join(STOP_WHEN)}, got {self.stop_when!r}")
         gated = self.gate_every > 0 or any(key == "train.gate_every" and isinstance(value, int) and value > 0
                                            for stage in self.stages for key, value in stage.overrides)

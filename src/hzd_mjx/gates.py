@@ -14,6 +14,11 @@ replaced by renaming a complete copy into place. Best is the highest `score`, co
      minus the mean over the targets of (tracking error / its limit), each capped at 10 (10 with no error)]
 so a checkpoint that passes every scenario beats any that does not, and before any passes, more passing
 scenarios, then longer survival, then closer tracking win.
+
+With `train.gate_randomize` N > 0 the gate also runs `fixed_speed` on N randomized models (the evaluation's
+ranges, `evaluate.robustness.EVAL_RANDOMIZE`, seed `train.gate_randomize_seed`): one more entry,
+`ROBUST_ENTRY`, which passes when the survival rate is at least `train.gate_survival`; it counts in num_pass
+and num_total, and its survival rate counts as its survived fraction in the score.
 """
 
 from __future__ import annotations
@@ -54,10 +59,17 @@ PAPER_SUITE: dict[str, Target] = {
 }
 
 
-def judge(scenario_reports: dict[str, dict], targets: dict[str, Target] = PAPER_SUITE) -> dict:
+ROBUST_SCENARIO = "fixed_speed"  # the scenario the robustness check runs on randomized models
+ROBUST_ENTRY = "randomized_fixed_speed"  # its entry among a gate record's scenarios
+
+
+def judge(scenario_reports: dict[str, dict], targets: dict[str, Target] = PAPER_SUITE,
+          randomized: dict | None = None) -> dict:
     """report["scenarios"] of `suite.evaluate` -> passed, num_pass, num_total, score, per-scenario figures.
 
-    A scenario missing from the report (its simulation failed) fails with survived fraction 0."""
+    A scenario missing from the report (its simulation failed) fails with survived fraction 0. randomized:
+    the robustness check, {"survival_rate", "num_models", "required"} (None: no check), judged as the entry
+    ROBUST_ENTRY, which passes at survival_rate >= required."""
     scenarios, survived, ratios = {}, [], []
     for name, target in targets.items():
         entry = scenario_reports.get(name)
@@ -78,9 +90,14 @@ def judge(scenario_reports: dict[str, dict], targets: dict[str, Target] = PAPER_
         survived.append(min(float(entry["survived_s"]) / duration, 1.0) if duration > 0 else 0.0)
         scenarios[name] = {"pass": bool(ok), "fell": bool(entry["fell"]), "survived_s": float(entry["survived_s"]),
                            "vx_error_mps": errors.get("vx_mps"), "vy_error_mps": errors.get("vy_mps")}
+    if randomized is not None:
+        rate = float(randomized["survival_rate"])
+        scenarios[ROBUST_ENTRY] = {"pass": rate >= randomized["required"], "survival_rate": rate,
+                                   "num_models": int(randomized["num_models"]), "required": randomized["required"]}
+        survived.append(rate)
     num_pass = sum(s["pass"] for s in scenarios.values())
     score = [num_pass, round(sum(survived) / len(survived), 6), round(-sum(ratios) / max(len(ratios), 1), 6)]
-    return {"passed": num_pass == len(targets), "num_pass": num_pass, "num_total": len(targets), "score": score,
+    return {"passed": num_pass == len(scenarios), "num_pass": num_pass, "num_total": len(scenarios), "score": score,
             "scenarios": scenarios}
 
 
@@ -91,10 +108,18 @@ def run_gate(checkpoint_dir: str, num_threads: int = 1) -> dict:
     from hzd_mjx.evaluate import scenarios, suite
 
     mean, config_dict, metadata = checkpoint.load_params(checkpoint_dir)
+    config = config_lib.from_dict(config_dict)
     builtin = scenarios.builtin_scenarios()
-    report = suite.evaluate(mean, config_lib.from_dict(config_dict), [builtin[name] for name in PAPER_SUITE],
-                            analyses=set(), num_threads=num_threads)
-    return {"generation": int(metadata["generation"]), **judge(report["scenarios"]),
+    report = suite.evaluate(mean, config, [builtin[name] for name in PAPER_SUITE], analyses=set(),
+                            num_threads=num_threads)
+    randomized = None
+    if config.train.gate_randomize > 0:
+        robust = suite.evaluate(mean, config, [builtin[ROBUST_SCENARIO]], analyses=set(), num_threads=num_threads,
+                                randomize_models=config.train.gate_randomize,
+                                randomize_seed=config.train.gate_randomize_seed)
+        randomized = {"survival_rate": robust["randomized"][ROBUST_SCENARIO]["survival_rate"],
+                      "num_models": config.train.gate_randomize, "required": config.train.gate_survival}
+    return {"generation": int(metadata["generation"]), **judge(report["scenarios"], randomized=randomized),
             "wall_s": round(time.perf_counter() - start, 3)}
 
 
