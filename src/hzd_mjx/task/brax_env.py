@@ -45,7 +45,7 @@ from brax.envs import base as brax_base
 import mujoco
 from mujoco import mjx
 
-from hzd_mjx.config import Config, RewardConfig
+from hzd_mjx.config import Config, ConfigError, RewardConfig
 from hzd_mjx.hzd import frames
 from hzd_mjx.robot import cassie, names
 from hzd_mjx.task import episode as episode_lib
@@ -105,6 +105,9 @@ class CassieWalkEnv(brax_base.Env):
         config.env.physics_dt_s (default: `make_env_model(config)`); extra actuators (e.g. the PD servos of
         `backends.common.make_training_model`) are left at zero control."""
         config.check()
+        if config.env.randomize.enabled:  # a torque-driven baseline: no pool, latency or observation noise here
+            raise ConfigError("config: env.randomize: the brax env (a torque-driven baseline) does not randomize; "
+                              "train with the ES backends (native or mjx) instead")
         self._config = config
         self._model = make_env_model(config) if model is None else model
         if abs(self._model.opt.timestep - config.env.physics_dt_s) > 1e-12:
