@@ -40,7 +40,8 @@ class RandomizeConfig:
     The model's quantities (mass_scale, payload_kg, friction, damping_scale, strength_scale): the native backend
     (numba tick) draws `num_models` models from these ranges when it is built (`robot.randomize.make_pool`) and
     gives each episode one of them, chosen by the episode's key (`task.episode.model_slot`); the MJX backend
-    draws the same pool and steps it as batched model fields (`backends.mjx.ModelPool`). The episode's own quantities, drawn from its key (`task.episode.sample_episode`), on both
+    draws the same pool and steps it as batched model fields (`backends.mjx.ModelPool`).
+    The episode's own quantities, drawn from its key (`task.episode.sample_episode`), on both
     backends: latency_s, the control latency (`task.latency`: the servo controls of a tick reach the actuators
     latency_s later, in whole physics steps, at most `MAX_LATENCY_TICKS` control ticks; native: the numba tick's
     compiled rollouts only), and obs_noise_scale, Gaussian-like noise on the policy's 12 inputs, each tick, of
