@@ -1,14 +1,14 @@
 # The robust policy (issue 28): the shipped policy (checkpoints/cassie_walk, the `recipe` preset's seed 0)
 # trained on further with dynamics randomization, the recipe's last stage ('tracking') as one stage, and gates
-# that add fixed_speed on 50 randomized models (seed 1) to the paper's suite: the run ends at the first
-# checkpoint that passes the paper's suite on the nominal model and walks on >= 95 % of them.
+# that add fixed_speed on 50 randomized models (seed 2) to the paper's suite: the run ends at the first
+# checkpoint that passes the paper's suite on the nominal model and walks on >= 95 % of them. Episodes are 10 s.
 # Training draws from ranges a little wider than the evaluation's (evaluate.robustness.EVAL_RANDOMIZE), from a
 # pool of 128 models seeded by train.seed (1: apart from the evaluation's seed 0, the held-out check).
 #   python -m hzd_mjx.train --config robust --run-dir runs/robust
 env:
   physics_dt_s: 0.001
   control_dt_s: 0.002
-  episode_steps: 15000
+  episode_steps: 10000        # 10 s (the recipe's last stage: 15 s); the falls to cure come in the first seconds
   solver_iterations: 4
   ls_iterations: 8
   command_resample_s: 3.0
@@ -51,7 +51,7 @@ train:
   keep_checkpoints: 50
   gate_every: 4
   gate_randomize: 50
-  gate_randomize_seed: 1
+  gate_randomize_seed: 2      # apart from the training pool (train.seed 1) and the evaluation (seed 0)
   gate_survival: 0.95
   stop_when: paper_suite
 policy:
