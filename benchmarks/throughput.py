@@ -27,6 +27,12 @@ medians); ratio_paired and ratio_replay_paired: the median of the per-repeat rat
 interval of that median from 5 repeats up (`*_ci95`); cpu_ratio: physics CPU time per step over closed-loop
 CPU time per step (process time, which other processes do not inflate).
 
+With `env.randomize` on (e.g. `--config robust`), the trainer's closed loop steps the randomized pool, and
+`closed_nominal` (native) measures the same closed loop with the randomization off beside it:
+randomize_ratio = closed / closed_nominal (and randomize_ratio_paired, per repeat), the cost of the
+randomization; the other tick, tick by tick, raw and replay then run on the nominal model. `--params CKPT`
+centres the population on a checkpoint's mean (e.g. a walking policy, whose episodes run to the end).
+
 Each figure is the median of --repeats runs, interleaved so that the measurements of one repeat share the
 machine's load, in reverse order every other repeat; `loadavg` is recorded because other processes may share
 the CPU. --episode-steps config measures the preset's own episodes (as training runs them). Compile times are
@@ -36,6 +42,7 @@ reported separately (`compile_s`) and never enter a rate.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -65,6 +72,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=0, help="native threads (0: all cores)")
     parser.add_argument("--measure", nargs="+", choices=MEASURES, default=list(MEASURES))
     parser.add_argument("--json", metavar="FILE", help="write the rows as a JSON list")
+    parser.add_argument("--params", metavar="CKPT", help="centre the population on this checkpoint's mean "
+                        "(default: a fresh initialisation)")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. env.solver_iterations=2")
     return parser.parse_args(argv)
 
@@ -96,13 +105,21 @@ def load_config(args: argparse.Namespace, batch: int, default_episode_steps: int
     return config_lib.load_config(args.config, [*args.overrides, *overrides, f"es.population_size={batch}"])
 
 
-def population(policy, batch: int, sigma: float, seed: int = 0):
-    """An antithetic ES population (batch, P) around a fresh initialisation, float32 numpy."""
+def population(policy, batch: int, sigma: float, seed: int = 0, params: str | None = None):
+    """An antithetic ES population (batch, P) around a fresh initialisation (or the mean of the checkpoint
+    `params`), float32 numpy."""
     import jax
     import numpy as np
 
     key_init, key_noise = jax.random.split(jax.random.PRNGKey(seed))
-    mean = np.asarray(policy.init(key_init))
+    if params:
+        from hzd_mjx import checkpoint
+
+        mean = np.asarray(checkpoint.load_params(params)[0], np.float32)
+        if mean.shape != (policy.num_params,):
+            raise SystemExit(f"--params {params}: {mean.shape[0]} parameters, the config's policy has {policy.num_params}")
+    else:
+        mean = np.asarray(policy.init(key_init))
     eps = np.asarray(jax.random.normal(key_noise, (batch // 2, policy.num_params)))
     return np.concatenate([mean + sigma * eps, mean - sigma * eps]).astype(np.float32)
 
@@ -173,18 +190,23 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
 
     from hzd_mjx import es
     from hzd_mjx.backends.native import NativeBackend
+    from hzd_mjx.config import RandomizeConfig
 
     config = load_config(args, batch, 500)
     env = config.env
+    randomized = env.randomize.enabled
+    # The randomization's own cost: the trainer's closed loop beside the same loop without it (closed_nominal).
+    nominal = dataclasses.replace(config, env=dataclasses.replace(env, randomize=RandomizeConfig())) if randomized else config
     compile_start = time.perf_counter()
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
-    backend = NativeBackend(config, batch, args.threads, tick="jax")
+    backend = NativeBackend(nominal, batch, args.threads, tick="jax")
     by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
-    tick_by_tick = NativeBackend(config, batch, args.threads, model=backend.model, tick="numba", compiled=False)
-    sims = by_tick["numba"].sims  # the compiled loop's simulations (None where MuJoCo's library is not found)
+    tick_by_tick = NativeBackend(nominal, batch, args.threads, model=backend.model, tick="numba", compiled=False)
+    nominal_numba = NativeBackend(nominal, batch, args.threads, model=backend.model, tick="numba") if randomized else None
+    sims = (nominal_numba or by_tick["numba"]).sims  # the compiled loop's simulations (None without MuJoCo's library)
     trainer = by_tick[config.train.native_tick]  # as the trainer builds it
     other_tick = "numba" if config.train.native_tick == "jax" else "jax"
-    thetas = population(backend.task.policy, batch, config.es.sigma)
+    thetas = population(backend.task.policy, batch, config.es.sigma, params=args.params)
     keys = member_keys(batch)
     episodes = backend.episodes(keys)
     initial_qpos = backend.initial_qpos(episodes)
@@ -201,7 +223,10 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     controls_log.append(backend.controls())
     final_qpos = backend.qpos.copy()
     by_tick["numba"].evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
-    tick_by_tick.evaluate(thetas, keys)
+    if nominal_numba is not None:
+        nominal_numba.evaluate(thetas, keys)
+    else:
+        tick_by_tick.evaluate(thetas, keys)
     compile_s = time.perf_counter() - compile_start
 
     def closed(b) -> int:
@@ -274,8 +299,11 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         measures["raw_compiled"] = raw_compiled
     if "closed" in args.measure:
         measures["closed"] = lambda: closed(trainer)
-        measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
-        measures["closed_numba_ticks"] = lambda: closed(tick_by_tick)
+        if nominal_numba is not None:  # randomized: the same loop without the randomization, beside it
+            measures["closed_nominal"] = lambda: closed(nominal_numba)
+        else:
+            measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
+            measures["closed_numba_ticks"] = lambda: closed(tick_by_tick)
     if "generation" in args.measure:
         measures["generation"] = generations
     load_before, samples, rates = measure_all(measures, args.repeats)
@@ -293,6 +321,8 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         "closed_loop_steps_per_s": rates.get("closed"),
         f"closed_loop_{other_tick}_tick_steps_per_s": rates.get(f"closed_{other_tick}"),
         "closed_loop_numba_ticks_steps_per_s": rates.get("closed_numba_ticks"),
+        "closed_loop_nominal_steps_per_s": rates.get("closed_nominal"),
+        "randomized": randomized,
         "generation_samples_per_s": rates.get("generation"),
         "replay_identical": replay_identical,
         "alive_fraction": float(np.mean(result.length_steps) / env.episode_steps),
@@ -319,7 +349,7 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
     env = config.env
     backend = MjxBackend(config)
     model, task = backend.mjx_model, backend.task
-    thetas = jnp.asarray(population(task.policy, batch, config.es.sigma))
+    thetas = jnp.asarray(population(task.policy, batch, config.es.sigma, params=args.params))
     keys = member_keys(batch)
 
     def raw_fn(keys):
@@ -415,7 +445,10 @@ def _finish(row: dict, config, samples: dict, load_before: float | None) -> dict
     raws = [per_repeat[k] for k in RAW_MEASURES if k in per_repeat]
     if raws:
         per_repeat["raw"] = [max(rates) for rates in zip(*raws)]  # native: the faster physics loop of the repeat
-    for name, reference in (("ratio_paired", "raw"), ("ratio_replay_paired", "replay")):
+    nominal = row.get("closed_loop_nominal_steps_per_s")
+    row["randomize_ratio"] = closed / nominal if nominal and closed else None
+    for name, reference in (("ratio_paired", "raw"), ("ratio_replay_paired", "replay"),
+                            ("randomize_ratio_paired", "closed_nominal")):
         if "closed" in per_repeat and reference in per_repeat:
             ratios = [c / r for c, r in zip(per_repeat["closed"], per_repeat[reference])]
             row[name] = statistics.median(ratios)
@@ -468,6 +501,11 @@ def print_table(rows: list[dict]) -> None:
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),
                  _fmt(row.get("compile_s"), digits=1))
         print(" | ".join(f"{c:>11}" for c in cells), flush=True)
+        if row.get("randomize_ratio") is not None:
+            print(f"  randomized: closed {_fmt(row.get('closed_loop_steps_per_s'))} against "
+                  f"{_fmt(row.get('closed_loop_nominal_steps_per_s'))} without the randomization: randomize_ratio "
+                  f"{_fmt(row['randomize_ratio'], digits=3)} (paired {_fmt(row.get('randomize_ratio_paired'), digits=3)})",
+                  flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
