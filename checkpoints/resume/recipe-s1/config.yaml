@@ -27,6 +27,27 @@ env:
   - 0.75
   - 1.1
   min_foot_distance_m: 0.05
+  randomize:
+    mass_scale:
+    - 1.0
+    - 1.0
+    payload_kg:
+    - 0.0
+    - 0.0
+    friction: null
+    damping_scale:
+    - 1.0
+    - 1.0
+    strength_scale:
+    - 1.0
+    - 1.0
+    latency_s:
+    - 0.0
+    - 0.0
+    obs_noise_scale:
+    - 0.0
+    - 0.0
+    num_models: 16
 reward:
   vx: 0.2
   vy: 0.15
