@@ -30,3 +30,39 @@ def test_shipped_policy_tracks_half_a_metre_per_second_for_20_s():
     steps = metrics.per_step_velocity(traj)
     assert len(steps.t_start) >= 50 and abs(steps.v[-10:, 0].mean() - 0.5) < VX_ERROR_TARGET_MPS, steps.v[-10:]
     assert traj.pelvis_pos[-1, 0] - traj.pelvis_pos[0, 0] > 8.0
+
+
+ROBUST = SHIPPED.parent / "cassie_walk_robust"
+# Models of the evaluation's default randomization (`evaluate --randomize 100`, seed 0) on which the shipped
+# policy falls within the first second (its pelvis sinks below 0.75 m: heavier, with a payload, weaker motors)
+# and the robust policy walks the 20 s (checkpoints/cassie_walk_robust/TRAINING.md).
+HARD_MODELS = (3, 16, 43, 50)
+
+
+def _fixed_speed_on_models(path, indices):
+    from hzd_mjx.backends import common
+    from hzd_mjx.evaluate import robustness
+
+    theta, config_dict, _ = checkpoint.load_params(path)
+    config = suite.eval_config(config_lib.from_dict(config_dict))
+    nominal = common.make_training_model(config)
+    count = max(indices) + 1
+    pool = robustness.eval_models(nominal, count, 0)
+    draws = robustness.run_draws(count, 0, config.env.physics_dt_s, config.env.substeps)
+    scenario = scenarios.builtin_scenarios()["fixed_speed"]
+    trajectories = runner.simulate_batch([scenario] * len(indices), np.asarray(theta, np.float32), config, nominal,
+                                         models=[pool[i].model for i in indices],
+                                         episode_values=[draws[i][1] for i in indices])
+    return [suite.summarize(scenario, traj) for traj in trajectories]
+
+
+def test_the_robust_policy_walks_where_the_shipped_one_falls_and_still_tracks_on_the_nominal_model():
+    robust = _fixed_speed_on_models(ROBUST, HARD_MODELS)
+    assert all(not entry["fell"] and entry["survived_s"] == 20.0 for entry in robust), robust
+    shipped = _fixed_speed_on_models(SHIPPED, HARD_MODELS)
+    assert all(entry["fell"] and entry["survived_s"] < 1.0 for entry in shipped), shipped
+    theta, config_dict, _ = checkpoint.load_params(ROBUST)
+    config = suite.eval_config(config_lib.from_dict(config_dict))
+    scenario = scenarios.builtin_scenarios()["fixed_speed"]
+    entry = suite.summarize(scenario, runner.simulate(scenario, np.asarray(theta), config))
+    assert not entry["fell"] and entry["tracking_error"]["vx_mps"] < VX_ERROR_TARGET_MPS, entry
