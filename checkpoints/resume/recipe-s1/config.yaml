@@ -228,3 +228,6 @@ train:
       train.gate_every: 4
   gate_every: 0
   stop_when: paper_suite
+  gate_randomize: 0
+  gate_randomize_seed: 1
+  gate_survival: 0.95
