@@ -5,9 +5,9 @@
 # checkpoint that passes it (RUN_DIR/best/). Gates run from the commands stage on (none pass before it).
 # Stages do not accumulate: each lists what it changes from the settings below.
 env:
-  physics_dt_s: 0.001
+  physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (README "Training's physics step")
   control_dt_s: 0.002
-  episode_steps: 5000
+  episode_steps: 2500         # 5 s
   solver_iterations: 4
   ls_iterations: 8
 controller:
@@ -36,12 +36,12 @@ train:
       until: {mean_episode_s: 4.0, for_generations: 3}
     - name: walk-10s          # stage 2
       until: {mean_episode_s: 8.5, for_generations: 3}
-      overrides: {env.episode_steps: 10000}
+      overrides: {env.episode_steps: 5000}
     - name: commands-15s      # stages 3 (20-s episodes there) and 5: a new command every few seconds
       until: {mean_episode_s: 12.0, for_generations: 3}
-      overrides: {env.episode_steps: 15000, env.command_resample_s: 5.0, reward.vy: 0.3, train.gate_every: 10}
+      overrides: {env.episode_steps: 7500, env.command_resample_s: 5.0, reward.vy: 0.3, train.gate_every: 10}
     - name: tracking          # stages 4-6 at once: per-step tracking terms, width and lean leaks, sigma 0.02
-      overrides: {env.episode_steps: 15000, env.command_resample_s: 3.0, reward.vy: 0.3,
+      overrides: {env.episode_steps: 7500, env.command_resample_s: 3.0, reward.vy: 0.3,
                   reward.step_vx: 0.5, reward.step_vy: 1.0, reward.step_velocity_scale: 20.0,
                   controller.width_leak: 0.15, controller.lean_leak: 0.15, es.sigma: 0.02,
                   train.checkpoint_every: 2, train.gate_every: 4}
