@@ -201,7 +201,9 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
     backend = NativeBackend(nominal, batch, args.threads, tick="jax")
     by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
-    tick_by_tick = NativeBackend(nominal, batch, args.threads, model=backend.model, tick="numba", compiled=False)
+    # Randomized: the nominal compiled loop is measured beside the trainer's instead of the tick-by-tick loop.
+    tick_by_tick = None if randomized else NativeBackend(config, batch, args.threads, model=backend.model, tick="numba",
+                                                         compiled=False)
     nominal_numba = NativeBackend(nominal, batch, args.threads, model=backend.model, tick="numba") if randomized else None
     sims = (nominal_numba or by_tick["numba"]).sims  # the compiled loop's simulations (None without MuJoCo's library)
     trainer = by_tick[config.train.native_tick]  # as the trainer builds it

@@ -164,6 +164,37 @@ def test_sampled_episodes_respect_ranges_and_keys():
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
 
 
+def test_commands_at_zero_and_at_the_ranges_ends_with_their_probabilities():
+    """env.command_zero_probability / command_edge_probability: each component is 0 or an end of its range that
+    often, a uniform draw otherwise (the same one as without them), and nothing else in the episode changes."""
+    from hzd_mjx.evaluate import suite as suite_lib
+
+    uniform_cfg = config_lib.EnvConfig(command_resample_s=3.0, episode_steps=7500, physics_dt_s=0.002, control_dt_s=0.002)
+    cfg = dataclasses.replace(uniform_cfg, command_zero_probability=0.2, command_edge_probability=0.3)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2000)
+    uniform = jax.vmap(lambda k: episode_lib.sample_episode(k, uniform_cfg))(keys)
+    mixed = jax.vmap(lambda k: episode_lib.sample_episode(k, cfg))(keys)
+    for axis, (low, high) in enumerate((cfg.command_vx_range, cfg.command_vy_range)):
+        drawn, plain = np.asarray(mixed.command[..., axis]), np.asarray(uniform.command[..., axis])
+        zero, edge = drawn == 0.0, (drawn == np.float32(low)) | (drawn == np.float32(high))
+        assert abs(zero.mean() - 0.2) < 0.02 and abs(edge.mean() - 0.3) < 0.02, (axis, zero.mean(), edge.mean())
+        assert abs((drawn == np.float32(high)).mean() - 0.15) < 0.02  # either end, equally likely
+        kept = ~(zero | edge)
+        np.testing.assert_array_equal(drawn[kept], plain[kept])
+        assert abs(kept.mean() - 0.5) < 0.02
+    for field in ("joint_noise_rad", "height_noise_m", "command_t_s", "push_t_s", "push_force_N", "latency_steps", "noise_seed"):
+        np.testing.assert_array_equal(np.asarray(getattr(mixed, field)), np.asarray(getattr(uniform, field)), err_msg=field)
+    # Reversals of the lateral command (a change of 0.5 m/s or more between segments) become common.
+    reversals = lambda e: (np.abs(np.diff(np.asarray(e.command[..., 1]), axis=1)) >= 0.5).mean()  # noqa: E731
+    assert reversals(mixed) > 3 * reversals(uniform)
+    with pytest.raises(config_lib.ConfigError, match=r"^config: env.command_edge_probability: with env.command_zero"):
+        config_lib.from_dict({"env": {"command_zero_probability": 0.6, "command_edge_probability": 0.6}})
+    with pytest.raises(config_lib.ConfigError, match=r"^config: env.command_zero_probability: must be in \[0, 1\]"):
+        config_lib.from_dict({"env": {"command_zero_probability": -0.1}})
+    evaluated = suite_lib.eval_config(config_lib.Config(env=cfg))
+    assert evaluated.env.command_zero_probability == evaluated.env.command_edge_probability == 0.0
+
+
 PRESETS = sorted(path.stem for path in (pathlib.Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
 
 

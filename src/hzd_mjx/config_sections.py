@@ -109,6 +109,11 @@ class EnvConfig:
     command_vx_range: Range = (-0.5, 1.0)
     command_vy_range: Range = (-0.3, 0.3)
     command_resample_s: float = 0.0  # > 0: draw a new command every this many seconds
+    # Each component of a drawn command is 0 with command_zero_probability, at one end of its range (either,
+    # equally likely) with command_edge_probability, else uniform: straight walking, pure side steps, standing,
+    # the range's limits and full reversals between them, which uniform draws almost never give.
+    command_zero_probability: float = 0.0
+    command_edge_probability: float = 0.0
     # Reset near the standing pose.
     init_joint_noise_rad: float = 0.02
     init_height_noise_m: float = 0.01
@@ -140,6 +145,11 @@ class EnvConfig:
         for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         _check(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
+        for name in ("command_zero_probability", "command_edge_probability"):
+            _check(0.0 <= getattr(self, name) <= 1.0, f"{prefix}.{name}", f"must be in [0, 1], got {getattr(self, name)!r}")
+        _check(self.command_zero_probability + self.command_edge_probability <= 1.0, f"{prefix}.command_edge_probability",
+               f"with {prefix}.command_zero_probability must sum to at most 1, got "
+               f"{self.command_zero_probability:g} + {self.command_edge_probability:g}")
         _check(0.0 <= self.push_probability <= 1.0, f"{prefix}.push_probability", "must be in [0, 1]")
         _check(self.push_duration_s >= 0, f"{prefix}.push_duration_s", "must be >= 0")
         _check(self.init_joint_noise_rad >= 0, f"{prefix}.init_joint_noise_rad", "must be >= 0")

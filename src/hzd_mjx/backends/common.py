@@ -11,7 +11,7 @@ import numpy as np
 import mujoco
 
 from hzd_mjx.config import Config
-from hzd_mjx.robot import cassie, names
+from hzd_mjx.robot import cassie, names, randomize
 from hzd_mjx.task import core, episode as episode_lib, observation
 
 
@@ -37,6 +37,20 @@ class ModelIndex:
     @classmethod
     def of(cls, model: mujoco.MjModel) -> "ModelIndex":
         return cls(names.make_layout(model), cassie.pd_actuator_ids(model), cassie.standing_qpos(model))
+
+
+def make_pool(config: Config, model: mujoco.MjModel) -> tuple[randomize.Randomized, ...]:
+    """`env.randomize`'s pool of randomized copies of model (`robot.randomize.make_pool`, seeded by train.seed);
+    empty when no model quantity is randomized. Both backends draw the same pool from the same config."""
+    ranges = config.env.randomize
+    if not ranges.models_enabled:
+        return ()
+    return randomize.make_pool(model, ranges, ranges.num_models, config.train.seed)
+
+
+def batch_model_slots(keys: jax.Array, num_models: int) -> jax.Array:
+    """(N,) keys -> (N,) int32: the pool model each key's episode walks on (`task.episode.model_slot`)."""
+    return jax.vmap(lambda key: episode_lib.model_slot(key, num_models))(keys)
 
 
 def robot_from_arrays(index: ModelIndex, time_s, qpos, qvel, site_xpos, subtree_com):

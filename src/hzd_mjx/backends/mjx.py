@@ -33,7 +33,6 @@ from mujoco import mjx
 
 from hzd_mjx.backends import common
 from hzd_mjx.config import Config
-from hzd_mjx.robot import randomize
 from hzd_mjx.task import core, episode as episode_lib, latency
 
 
@@ -84,10 +83,8 @@ class MjxBackend:
         self.index = common.ModelIndex.of(self.model)
         self.task = core.make_task(self.config, self.index.layout)
         self.mjx_model = mjx.put_model(self.model)
-        ranges = self.config.env.randomize
         # env.randomize's model quantities: the native backend's pool (same seed, same models), as batched fields.
-        self.pool = randomize.make_pool(self.model, ranges, ranges.num_models, self.config.train.seed) \
-            if ranges.models_enabled else ()
+        self.pool = common.make_pool(self.config, self.model)
         self._pool = ModelPool.of(self.mjx_model, [entry.model for entry in self.pool]) if self.pool else None
         self._evaluate = jax.jit(self.rollout_fn)
         self.num_diverged = 0
@@ -96,7 +93,7 @@ class MjxBackend:
         """(N,) int32: the pool model of each reset key's episode (`task.episode.model_slot`); zeros without a pool."""
         if self._pool is None:
             return jnp.zeros(keys.shape[0], jnp.int32)
-        return jax.vmap(lambda key: episode_lib.model_slot(key, len(self.pool)))(keys)
+        return common.batch_model_slots(keys, len(self.pool))
 
     def _model(self, slot: jax.Array | None) -> mjx.Model:
         return self.mjx_model if self._pool is None or slot is None else self._pool.model(slot)

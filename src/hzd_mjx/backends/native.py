@@ -43,6 +43,7 @@ member's weights in place instead of copying them out of the flat vector. Same v
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 from typing import Any, Callable
 
@@ -132,9 +133,9 @@ class NativeBackend:
         if self._sims is None:
             raise ConfigError("config: env.randomize: needs the numba tick's compiled rollouts (train.native_tick=numba "
                               "and MuJoCo's library beside the mujoco package); this backend steps one model")
-        slot = jax.jit(jax.vmap(lambda key: episode_lib.model_slot(key, ranges.num_models)))
+        slot = jax.jit(functools.partial(common.batch_model_slots, num_models=ranges.num_models))
         self._model_slots = lambda keys: np.asarray(slot(keys))
-        return randomize.make_pool(self.model, ranges, ranges.num_models, self.config.train.seed)
+        return common.make_pool(self.config, self.model)
 
     # -----------------------------------------------------------------------------------------
     # The tick-level interface: a rollout of the batch driven tick by tick (`_run_plain` is made of it).

@@ -48,11 +48,16 @@ def num_command_segments(cfg: EnvConfig) -> int:
 
 
 def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
-    """Draws one training episode: uniform commands, an optional random push (paper: none)."""
+    """Draws one training episode: uniform commands (or, with env.command_zero_probability /
+    command_edge_probability, components at 0 or at an end of their range), an optional random push (paper: none)."""
     key_joint, key_height, key_vx, key_vy, key_push, key_push_t, key_push_f, key_push_dir = jax.random.split(key, 8)
     num_segments = num_command_segments(cfg)
     vx = jax.random.uniform(key_vx, (num_segments,), minval=cfg.command_vx_range[0], maxval=cfg.command_vx_range[1])
     vy = jax.random.uniform(key_vy, (num_segments,), minval=cfg.command_vy_range[0], maxval=cfg.command_vy_range[1])
+    if cfg.command_zero_probability > 0 or cfg.command_edge_probability > 0:
+        key_kind_x, key_kind_y = jax.random.split(jax.random.fold_in(key, COMMAND_KIND_STREAM))
+        vx = _zero_or_edge(key_kind_x, vx, cfg.command_vx_range, cfg)
+        vy = _zero_or_edge(key_kind_y, vy, cfg.command_vy_range, cfg)
     pushed = jax.random.bernoulli(key_push, cfg.push_probability)
     magnitude = jax.random.uniform(key_push_f, minval=cfg.push_force_range_N[0], maxval=cfg.push_force_range_N[1])
     heading = jax.random.uniform(key_push_dir, minval=-jnp.pi, maxval=jnp.pi)
@@ -67,6 +72,19 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
         push_force_N=force[None, :],
         **_sensing(key, cfg),
     )
+
+
+COMMAND_KIND_STREAM = 0x636D6473  # fold_in data of the zero / edge draws ("cmds"): the uniform draws are kept
+
+
+def _zero_or_edge(key: jax.Array, uniform: jax.Array, value_range, cfg: EnvConfig) -> jax.Array:
+    """(S,) command components: each 0 with cfg.command_zero_probability, an end of value_range with
+    cfg.command_edge_probability (low or high, equally likely), else its uniform draw."""
+    key_kind, key_end = jax.random.split(key)
+    kind = jax.random.uniform(key_kind, uniform.shape)
+    end = jnp.where(jax.random.bernoulli(key_end, 0.5, uniform.shape), value_range[1], value_range[0])
+    zero_p, edge_p = cfg.command_zero_probability, cfg.command_edge_probability
+    return jnp.where(kind < zero_p, 0.0, jnp.where(kind < zero_p + edge_p, end, uniform)).astype(uniform.dtype)
 
 
 SENSING_STREAM = 0x73656E73  # fold_in data of the latency and noise draws ("sens"): the other draws are kept
