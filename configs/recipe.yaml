@@ -44,7 +44,7 @@ train:
       overrides: {env.episode_steps: 7500, env.command_resample_s: 3.0, reward.vy: 0.3,
                   reward.step_vx: 0.5, reward.step_vy: 1.0, reward.step_velocity_scale: 20.0,
                   controller.width_leak: 0.15, controller.lean_leak: 0.15, es.sigma: 0.02,
-                  env.command_zero_probability: 0.2, env.command_edge_probability: 0.3,
+                  env.command_zero_probability: 0.2, env.command_edge_probability: 0.3, env.command_time_jitter_s: 1.0,
                   train.checkpoint_every: 2, train.gate_every: 4}
 policy:
   mirror_observation: true

@@ -195,6 +195,41 @@ def test_commands_at_zero_and_at_the_ranges_ends_with_their_probabilities():
     assert evaluated.env.command_zero_probability == evaluated.env.command_edge_probability == 0.0
 
 
+def test_command_changes_move_by_up_to_the_jitter_and_nothing_else_does():
+    """env.command_time_jitter_s: the first command starts at 0, each later change within +-jitter of its grid
+    time k * command_resample_s, spread over the whole interval (so over every phase of the 0.35-s step
+    clock); the commands and every other draw are those of the same key without jitter."""
+    from hzd_mjx.evaluate import suite as suite_lib
+
+    grid_cfg = config_lib.EnvConfig(command_resample_s=3.0, episode_steps=7500, physics_dt_s=0.002, control_dt_s=0.002)
+    cfg = dataclasses.replace(grid_cfg, command_time_jitter_s=1.0)
+    keys = jax.random.split(jax.random.PRNGKey(4), 1000)
+    grid = jax.vmap(lambda k: episode_lib.sample_episode(k, grid_cfg))(keys)
+    jittered = jax.vmap(lambda k: episode_lib.sample_episode(k, cfg))(keys)
+    times, grid_times = np.asarray(jittered.command_t_s), np.asarray(grid.command_t_s)
+    assert times.shape == grid_times.shape == (1000, 5)
+    np.testing.assert_array_equal(times[:, 0], 0.0)
+    offsets = times[:, 1:] - grid_times[:, 1:]
+    assert np.all(np.abs(offsets) <= 1.0 + 1e-6) and offsets.min() < -0.9 and offsets.max() > 0.9
+    assert np.all(np.diff(times, axis=1) > 0)
+    step_phase = np.mod(times[:, 1:], 0.35) / 0.35
+    assert np.histogram(step_phase, bins=7, range=(0, 1))[0].min() > 400  # every phase, about 571 a bin
+    for field in ("command", "joint_noise_rad", "height_noise_m", "push_t_s", "push_force_N", "latency_steps", "noise_seed"):
+        np.testing.assert_array_equal(np.asarray(getattr(jittered, field)), np.asarray(getattr(grid, field)), err_msg=field)
+    # The commands in force follow the moved times.
+    row = 7
+    change = float(times[row, 1])
+    np.testing.assert_array_equal(episode_lib.command_at(jax.tree.map(lambda x: x[row], jittered), change - 1e-3),
+                                  jittered.command[row, 0])
+    np.testing.assert_array_equal(episode_lib.command_at(jax.tree.map(lambda x: x[row], jittered), change + 1e-3),
+                                  jittered.command[row, 1])
+    with pytest.raises(config_lib.ConfigError, match=r"^config: env.command_time_jitter_s: must be >= 0 and below half"):
+        config_lib.from_dict({"env": {"command_resample_s": 3.0, "command_time_jitter_s": 1.5}})
+    with pytest.raises(config_lib.ConfigError, match=r"^config: env.command_time_jitter_s:"):
+        config_lib.from_dict({"env": {"command_time_jitter_s": 0.5}})  # no resampling to jitter
+    assert suite_lib.eval_config(config_lib.Config(env=cfg)).env.command_time_jitter_s == 0.0
+
+
 PRESETS = sorted(path.stem for path in (pathlib.Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
 
 

@@ -109,6 +109,9 @@ class EnvConfig:
     command_vx_range: Range = (-0.5, 1.0)
     command_vy_range: Range = (-0.3, 0.3)
     command_resample_s: float = 0.0  # > 0: draw a new command every this many seconds
+    # Each change after the first command comes up to this much earlier or later (uniform, s): the changes
+    # then fall at every phase of the gait's step clock, not on a grid locked to it. < command_resample_s / 2.
+    command_time_jitter_s: float = 0.0
     # Each component of a drawn command is 0 with command_zero_probability, at one end of its range (either,
     # equally likely) with command_edge_probability, else uniform: straight walking, pure side steps, standing,
     # the range's limits and full reversals between them, which uniform draws almost never give.
@@ -145,6 +148,11 @@ class EnvConfig:
         for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         _check(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
+        _check(self.command_time_jitter_s >= 0 and (self.command_time_jitter_s == 0
+                                                     or self.command_time_jitter_s < self.command_resample_s / 2),
+               f"{prefix}.command_time_jitter_s",
+               f"must be >= 0 and below half of {prefix}.command_resample_s ({self.command_resample_s:g} s), "
+               f"got {self.command_time_jitter_s!r}")
         for name in ("command_zero_probability", "command_edge_probability"):
             _check(0.0 <= getattr(self, name) <= 1.0, f"{prefix}.{name}", f"must be in [0, 1], got {getattr(self, name)!r}")
         _check(self.command_zero_probability + self.command_edge_probability <= 1.0, f"{prefix}.command_edge_probability",

@@ -68,7 +68,7 @@ def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_D
     env = dataclasses.replace(config.env, physics_dt_s=physics_dt_s, control_dt_s=PAPER_CONTROL_DT_S,
                               model_variant="full", episode_steps=episode_steps, init_joint_noise_rad=0.0,
                               init_height_noise_m=0.0, push_probability=0.0, command_resample_s=0.0,
-                              command_zero_probability=0.0, command_edge_probability=0.0,
+                              command_zero_probability=0.0, command_edge_probability=0.0, command_time_jitter_s=0.0,
                               solver_iterations=EVAL_SOLVER_ITERATIONS, ls_iterations=EVAL_SOLVER_ITERATIONS,
                               randomize=config_lib.RandomizeConfig())
     # Evaluation does not train: a run's stages and gates (whose episode lengths are training's) go.

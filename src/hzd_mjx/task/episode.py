@@ -65,13 +65,27 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
     return Episode(
         joint_noise_rad=cfg.init_joint_noise_rad * jax.random.uniform(key_joint, (NUM_NOISY_JOINTS,), minval=-1.0, maxval=1.0),
         height_noise_m=cfg.init_height_noise_m * jax.random.uniform(key_height, (), minval=-1.0, maxval=0.0),
-        command_t_s=jnp.arange(num_segments, dtype=jnp.float32) * max(cfg.command_resample_s, 0.0),
+        command_t_s=_command_times(key, num_segments, cfg),
         command=jnp.stack([vx, vy], axis=-1),
         push_t_s=jax.random.uniform(key_push_t, (1,), minval=cfg.push_time_range_s[0], maxval=cfg.push_time_range_s[1]),
         push_duration_s=jnp.full((1,), cfg.push_duration_s),
         push_force_N=force[None, :],
         **_sensing(key, cfg),
     )
+
+
+COMMAND_TIME_STREAM = 0x74696D65  # fold_in data of the command times' jitter ("time"): the other draws are kept
+
+
+def _command_times(key: jax.Array, num_segments: int, cfg: EnvConfig) -> jax.Array:
+    """(S,) start times of the command segments: 0, then every cfg.command_resample_s, each change moved by
+    uniform(-cfg.command_time_jitter_s, +cfg.command_time_jitter_s) (jitter < resample / 2 keeps them ordered)."""
+    times = jnp.arange(num_segments, dtype=jnp.float32) * max(cfg.command_resample_s, 0.0)
+    if cfg.command_time_jitter_s > 0 and num_segments > 1:
+        jitter = jax.random.uniform(jax.random.fold_in(key, COMMAND_TIME_STREAM), (num_segments,),
+                                    minval=-cfg.command_time_jitter_s, maxval=cfg.command_time_jitter_s)
+        times = times + jitter.at[0].set(0.0)
+    return times
 
 
 COMMAND_KIND_STREAM = 0x636D6473  # fold_in data of the zero / edge draws ("cmds"): the uniform draws are kept
