@@ -1,11 +1,14 @@
-# One command for the shipped policy's lineage (checkpoints/cassie_walk/TRAINING.md) as stages of one run:
-# the `walk` preset's settings plus policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new
-# command every 5 s, then the tracking stage: a new command every 3 s, the per-step tracking terms, the width
-# and lean leaks and sigma 0.02, with the paper's gate suite every 4 generations, ending at the first
-# checkpoint that passes it (RUN_DIR/best/). Gates run from the commands stage on (none pass before it).
-# Stages do not accumulate: each lists what it changes from the settings below.
+# The main job on a CPU: a walking policy from scratch in one run, in the stages of the shipped policy's
+# lineage (checkpoints/cassie_walk/TRAINING.md): the `walk` preset's settings at 500 Hz physics plus
+# policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new command every 5 s, then the
+# tracking stage: a new command every 3 s (each component at 0 or at an end of its range now and then, each
+# change up to 1 s off the 3-s grid), the per-step tracking terms, the width and lean leaks and sigma 0.02,
+# with the paper's gate suite every 4 generations, ending at the first checkpoint that passes it
+# (RUN_DIR/best/). Gates run from the commands stage on (none pass before it). Stages do not accumulate:
+# each lists what it changes from the settings below. configs/recipe_1khz.yaml is the same at 1 kHz with
+# uniform commands on the grid (TRAINING.md "Today's recipe" compares them).
 env:
-  physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (README "Training's physics step")
+  physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (README "How it works": "Training rates")
   control_dt_s: 0.002
   episode_steps: 2500         # 5 s
   solver_iterations: 4
