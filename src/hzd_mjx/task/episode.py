@@ -49,7 +49,9 @@ def num_command_segments(cfg: EnvConfig) -> int:
 
 def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
     """Draws one training episode: uniform commands (or, with env.command_zero_probability /
-    command_edge_probability, components at 0 or at an end of their range), an optional random push (paper: none)."""
+    command_edge_probability, components at 0 or at an end of their range), changing every
+    env.command_resample_s (each change moved by up to env.command_time_jitter_s), an optional random push
+    (paper: none). With those three at 0 the draws are the same as before they existed."""
     key_joint, key_height, key_vx, key_vy, key_push, key_push_t, key_push_f, key_push_dir = jax.random.split(key, 8)
     num_segments = num_command_segments(cfg)
     vx = jax.random.uniform(key_vx, (num_segments,), minval=cfg.command_vx_range[0], maxval=cfg.command_vx_range[1])
