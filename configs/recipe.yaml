@@ -1,6 +1,6 @@
-# The main job on a CPU: a walking policy from scratch in one run, in the stages of the shipped policy's
-# lineage (checkpoints/cassie_walk/TRAINING.md): the `walk` preset's settings at 500 Hz physics plus
-# policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new command every 5 s, then the
+# The main job on a CPU: a walking policy from scratch in one run (`--seed 1` trained checkpoints/cassie_walk),
+# in the stages of the hand-steered lineage (docs/previous_policy.md): the `walk` preset's settings at 500 Hz
+# physics plus policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new command every 5 s, then the
 # tracking stage: a new command every 3 s (each component at 0 or at an end of its range now and then, each
 # change up to 1 s off the 3-s grid), the per-step tracking terms, the width and lean leaks and sigma 0.02,
 # with the paper's gate suite every 4 generations, ending at the first checkpoint that passes it

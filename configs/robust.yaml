@@ -1,4 +1,4 @@
-# The robust policy (issue 28): the shipped policy (checkpoints/cassie_walk, the `recipe` preset's seed 0)
+# The robust policy (issue 28): the policy shipped until 2026-12-20 (checkpoints/recipe_1khz-s0, the 1 kHz recipe's seed 0)
 # trained on further with dynamics randomization, the recipe's last stage ('tracking') as one stage, and gates
 # that add fixed_speed on 50 randomized models (seed 2) to the paper's suite: the run ends at the first
 # checkpoint that passes the paper's suite on the nominal model and walks on >= 95 % of them. Episodes are 10 s.
@@ -45,7 +45,7 @@ train:
   backend: native
   native_tick: numba
   seed: 1
-  init_params: checkpoints/cassie_walk
+  init_params: checkpoints/recipe_1khz-s0
   num_generations: 400
   checkpoint_every: 2
   keep_checkpoints: 50

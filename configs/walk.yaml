@@ -1,8 +1,8 @@
-# The preset that trains the shipped walking policy (checkpoints/cassie_walk) on a CPU: the `cpu` preset's
+# The settings the walking recipes build on (configs/recipe.yaml, recipe_1khz.yaml) on a CPU: the `cpu` preset's
 # rates with wide controller bounds, a wider noise on the policy's output biases, and step ends that
 # mirror the previous step's desired posture (controller.step_end_posture: nominal). Training starts with
-# these 5-s episodes and continues (--resume) with longer ones: checkpoints/cassie_walk/TRAINING.md has
-# every stage's command. Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model.
+# these 5-s episodes; the recipes continue with longer ones as stages of one run (README "Stages").
+# Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model.
 env:
   physics_dt_s: 0.001
   control_dt_s: 0.002

@@ -15,7 +15,9 @@ from hzd_mjx.evaluate import runner, scenarios, suite
 SHIPPED = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
 NAMES = ("fixed_speed", "varying_speed")
 TRACKING_TOLERANCE_MPS = 0.005  # the evaluation issue's bound between the two ticks
-PATHS_AGREE_S = 10.0  # the varying-speed paths agree to float32 rounding until here (they part at 10.18 s)
+# The varying-speed paths agree to 1e-5 m until here at least: the shipped policy's until 29.5 s (3.8e-5 m at most
+# over the 30 s, measured), the 1 kHz recipe's seed 0 until 10.18 s (1.2 mm at most).
+PATHS_AGREE_S = 10.0
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +47,8 @@ def test_the_numba_and_jax_ticks_score_the_shipped_policy_alike(runs):
 
 
 def test_varying_speed_agrees_within_the_issues_bound(runs):
-    """The 30-s staircase: the two ticks' pelvis paths agree to 1e-5 m over the first 10 s and part by float32
-    against float64 controller arithmetic after (1.2 mm at most over the 30 s, measured); the scores agree
+    """The 30-s staircase: the two ticks' pelvis paths agree to 1e-5 m over the first 10 s and may part by float32
+    against float64 controller arithmetic after (by 5 mm at most); the scores agree
     within the evaluation issue's 0.005 m/s over the whole 30 s."""
     chosen, trajectories = runs
     scenario = chosen[1]

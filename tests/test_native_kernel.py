@@ -23,7 +23,8 @@ from hzd_mjx.task import core
 
 NUM_ENVS = 6
 PUSHES = ["env.push_probability=1.0", "env.push_time_range_s=[0.05,0.2]", "env.push_force_range_N=[30,60]",
-          "env.command_resample_s=0.15", "reward.step_vx=0.1", "reward.step_vy=0.05", "reward.alive_bonus=0.02"]
+          "env.command_resample_s=0.15", "env.command_time_jitter_s=0.05", "env.command_edge_probability=0.3",
+          "reward.step_vx=0.1", "reward.step_vy=0.05", "reward.alive_bonus=0.02"]  # off-grid changes, edge commands
 VARIANTS = {
     "default": ["env.episode_steps=1200"],  # the paper's rates: 2 kHz physics, 1 kHz ticks; measured step ends
     "walk_leaky": ["env.episode_steps=1200", "controller.width_leak=0.2", "controller.lean_leak=0.1",

@@ -33,7 +33,8 @@ def test_shipped_policy_tracks_half_a_metre_per_second_for_20_s():
 
 
 ROBUST = SHIPPED.parent / "cassie_walk_robust"
-# Models of the evaluation's default randomization (`evaluate --randomize 100`, seed 0) on which the shipped
+BASE = SHIPPED.parent / "recipe_1khz-s0"  # the policy the robust one was trained on from (configs/robust.yaml)
+# Models of the evaluation's default randomization (`evaluate --randomize 100`, seed 0) on which the base
 # policy falls within the first second (its pelvis sinks below 0.75 m: heavier, with a payload, weaker motors)
 # and the robust policy walks the 20 s (checkpoints/cassie_walk_robust/TRAINING.md).
 HARD_MODELS = (3, 16, 43, 50)
@@ -56,11 +57,11 @@ def _fixed_speed_on_models(path, indices):
     return [suite.summarize(scenario, traj) for traj in trajectories]
 
 
-def test_the_robust_policy_walks_where_the_shipped_one_falls_and_still_tracks_on_the_nominal_model():
+def test_the_robust_policy_walks_where_its_base_policy_falls_and_still_tracks_on_the_nominal_model():
     robust = _fixed_speed_on_models(ROBUST, HARD_MODELS)
     assert all(not entry["fell"] and entry["survived_s"] == 20.0 for entry in robust), robust
-    shipped = _fixed_speed_on_models(SHIPPED, HARD_MODELS)
-    assert all(entry["fell"] and entry["survived_s"] < 1.0 for entry in shipped), shipped
+    base = _fixed_speed_on_models(BASE, HARD_MODELS)
+    assert all(entry["fell"] and entry["survived_s"] < 1.0 for entry in base), base
     theta, config_dict, _ = checkpoint.load_params(ROBUST)
     config = suite.eval_config(config_lib.from_dict(config_dict))
     scenario = scenarios.builtin_scenarios()["fixed_speed"]

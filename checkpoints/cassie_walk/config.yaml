@@ -1,8 +1,8 @@
 env:
   model_variant: feet
-  physics_dt_s: 0.001
+  physics_dt_s: 0.002
   control_dt_s: 0.002
-  episode_steps: 5000
+  episode_steps: 2500
   solver_iterations: 4
   ls_iterations: 8
   command_vx_range:
@@ -12,6 +12,9 @@ env:
   - -0.3
   - 0.3
   command_resample_s: 0.0
+  command_time_jitter_s: 0.0
+  command_zero_probability: 0.0
+  command_edge_probability: 0.0
   init_joint_noise_rad: 0.02
   init_height_noise_m: 0.01
   push_probability: 0.0
@@ -27,6 +30,27 @@ env:
   - 0.75
   - 1.1
   min_foot_distance_m: 0.05
+  randomize:
+    mass_scale:
+    - 1.0
+    - 1.0
+    payload_kg:
+    - 0.0
+    - 0.0
+    friction: null
+    damping_scale:
+    - 1.0
+    - 1.0
+    strength_scale:
+    - 1.0
+    - 1.0
+    latency_s:
+    - 0.0
+    - 0.0
+    obs_noise_scale:
+    - 0.0
+    - 0.0
+    num_models: 16
 reward:
   vx: 0.2
   vy: 0.15
@@ -164,7 +188,7 @@ es:
 train:
   backend: native
   num_generations: 2000
-  seed: 0
+  seed: 1
   checkpoint_every: 10
   keep_checkpoints: 50
   num_threads: 0
@@ -181,20 +205,20 @@ train:
       mean_episode_s: 8.5
       for_generations: 3
     overrides:
-      env.episode_steps: 10000
+      env.episode_steps: 5000
   - name: commands-15s
     until:
       mean_episode_s: 12.0
       for_generations: 3
     overrides:
-      env.episode_steps: 15000
+      env.episode_steps: 7500
       env.command_resample_s: 5.0
       reward.vy: 0.3
       train.gate_every: 10
   - name: tracking
     until: null
     overrides:
-      env.episode_steps: 15000
+      env.episode_steps: 7500
       env.command_resample_s: 3.0
       reward.vy: 0.3
       reward.step_vx: 0.5
@@ -203,7 +227,13 @@ train:
       controller.width_leak: 0.15
       controller.lean_leak: 0.15
       es.sigma: 0.02
+      env.command_zero_probability: 0.2
+      env.command_edge_probability: 0.3
+      env.command_time_jitter_s: 1.0
       train.checkpoint_every: 2
       train.gate_every: 4
   gate_every: 0
   stop_when: paper_suite
+  gate_randomize: 0
+  gate_randomize_seed: 1
+  gate_survival: 0.95

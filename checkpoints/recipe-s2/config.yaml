@@ -1,8 +1,8 @@
 env:
   model_variant: feet
-  physics_dt_s: 0.001
+  physics_dt_s: 0.002
   control_dt_s: 0.002
-  episode_steps: 5000
+  episode_steps: 2500
   solver_iterations: 4
   ls_iterations: 8
   command_vx_range:
@@ -12,6 +12,9 @@ env:
   - -0.3
   - 0.3
   command_resample_s: 0.0
+  command_time_jitter_s: 0.0
+  command_zero_probability: 0.0
+  command_edge_probability: 0.0
   init_joint_noise_rad: 0.02
   init_height_noise_m: 0.01
   push_probability: 0.0
@@ -202,20 +205,20 @@ train:
       mean_episode_s: 8.5
       for_generations: 3
     overrides:
-      env.episode_steps: 10000
+      env.episode_steps: 5000
   - name: commands-15s
     until:
       mean_episode_s: 12.0
       for_generations: 3
     overrides:
-      env.episode_steps: 15000
+      env.episode_steps: 7500
       env.command_resample_s: 5.0
       reward.vy: 0.3
       train.gate_every: 10
   - name: tracking
     until: null
     overrides:
-      env.episode_steps: 15000
+      env.episode_steps: 7500
       env.command_resample_s: 3.0
       reward.vy: 0.3
       reward.step_vx: 0.5
@@ -224,7 +227,13 @@ train:
       controller.width_leak: 0.15
       controller.lean_leak: 0.15
       es.sigma: 0.02
+      env.command_zero_probability: 0.2
+      env.command_edge_probability: 0.3
+      env.command_time_jitter_s: 1.0
       train.checkpoint_every: 2
       train.gate_every: 4
   gate_every: 0
   stop_when: paper_suite
+  gate_randomize: 0
+  gate_randomize_seed: 1
+  gate_survival: 0.95

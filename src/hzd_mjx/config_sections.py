@@ -148,11 +148,10 @@ class EnvConfig:
         for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         _check(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
-        _check(self.command_time_jitter_s >= 0 and (self.command_time_jitter_s == 0
-                                                     or self.command_time_jitter_s < self.command_resample_s / 2),
-               f"{prefix}.command_time_jitter_s",
+        jitter = self.command_time_jitter_s
+        _check(jitter == 0 or 0 < jitter < self.command_resample_s / 2, f"{prefix}.command_time_jitter_s",
                f"must be >= 0 and below half of {prefix}.command_resample_s ({self.command_resample_s:g} s), "
-               f"got {self.command_time_jitter_s!r}")
+               f"got {jitter!r}")
         for name in ("command_zero_probability", "command_edge_probability"):
             _check(0.0 <= getattr(self, name) <= 1.0, f"{prefix}.{name}", f"must be in [0, 1], got {getattr(self, name)!r}")
         _check(self.command_zero_probability + self.command_edge_probability <= 1.0, f"{prefix}.command_edge_probability",
