@@ -6,7 +6,7 @@
 # with the paper's gate suite every 4 generations, ending at the first checkpoint that passes it
 # (RUN_DIR/best/). Gates run from the commands stage on (none pass before it). Stages do not accumulate:
 # each lists what it changes from the settings below. configs/recipe_1khz.yaml is the same at 1 kHz with
-# uniform commands on the grid (TRAINING.md "Today's recipe" compares them).
+# uniform commands on the grid (checkpoints/cassie_walk/TRAINING.md, "How today's recipe was arrived at", compares them).
 env:
   physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (README "How it works": "Training rates")
   control_dt_s: 0.002
