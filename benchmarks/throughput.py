@@ -341,7 +341,7 @@ def bench_mjx(args: argparse.Namespace, batch: int) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from mujoco import mjx
+    from hzd_mjx.mjx_import import mjx
 
     from hzd_mjx import es
     from hzd_mjx.backends import common

@@ -175,7 +175,7 @@ def test_export_xml_loads(tmp_path):
 
 def test_mjx_step_matches_native(feet_model):
     import jax
-    from mujoco import mjx
+    from hzd_mjx.mjx_import import mjx
 
     model = feet_model
     data = mujoco.MjData(model)

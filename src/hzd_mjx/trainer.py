@@ -131,12 +131,21 @@ class Trainer:
         self.strategy, self.es_params = es.make_policy_es(config.es, self.policy)
         self.manager = checkpoint_lib.CheckpointManager(self.run_dir, keep=config.train.keep_checkpoints)
 
-    def _ensure_built(self) -> None:
+    def _ensure_built(self, key: jax.Array) -> float:
+        """Builds the backend and the generation program where they are missing; returns the seconds spent
+        compiling a fused program (MJX: compiled ahead of its first call, so that no generation's wall time
+        or samples/s includes it), 0.0 when nothing was compiled."""
         if self.backend is None:
             local_members = self.config.es.population_size // jax.process_count()
             self.backend = make_backend(self.config, self.backend_name, num_envs=local_members * self.config.es.episodes_per_member)
-        if self.generation_fn is None:
-            self.generation_fn = self._make_generation_fn()
+        if self.generation_fn is not None:
+            return 0.0
+        self.generation_fn = self._make_generation_fn()
+        if not hasattr(self.generation_fn, "lower"):
+            return 0.0
+        start = time.perf_counter()
+        self.generation_fn.lower(key, self.state["es"], self.es_params).compile()
+        return time.perf_counter() - start
 
     def _advance(self, generation: int) -> None:
         """Moves on to the next stage(s) while the current one is over after `generation`."""
@@ -216,11 +225,13 @@ class Trainer:
         return jax.random.fold_in(self.key, generation)
 
     def step(self) -> dict:
-        """Runs one generation; returns its metrics as plain numbers."""
-        self._ensure_built()
-        start = time.perf_counter()
+        """Runs one generation; returns its metrics as plain numbers. `wall_s` and `samples_per_s` time the
+        generation alone; `compile_s` is the time spent compiling its program first (0.0 when it was built already)."""
         generation = self.generation
-        es_state, metrics = self.generation_fn(self.generation_key(generation), self.state["es"], self.es_params)
+        key = self.generation_key(generation)
+        compile_s = self._ensure_built(key)
+        start = time.perf_counter()
+        es_state, metrics = self.generation_fn(key, self.state["es"], self.es_params)
         jax.block_until_ready(es_state.mean)
         self.state = {"es": es_state, "key": self.key}
         wall_s = time.perf_counter() - start
@@ -236,6 +247,7 @@ class Trainer:
             samples=samples,
             wall_s=wall_s,
             samples_per_s=samples / wall_s,
+            compile_s=compile_s,
         )
         for name, value in zip(core.TASK_TERMS, aux["terms"].mean(axis=0)):
             record[f"reward/{name}"] = float(value)

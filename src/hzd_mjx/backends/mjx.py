@@ -29,7 +29,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import mujoco
-from mujoco import mjx
+from hzd_mjx.mjx_import import mjx
 
 from hzd_mjx.backends import common
 from hzd_mjx.config import Config

@@ -109,13 +109,17 @@ def make_multi_generation_fn(strategy: OpenAIES, evaluate_fn: EvaluateFn, num_ge
 
 
 def _jit_on_mesh(fn: Callable, strategy: OpenAIES, mesh: Mesh | None) -> Callable:
-    """jit(fn); with a mesh, the inputs are first replicated over it (a no-op once they are)."""
+    """jit(fn); with a mesh, the inputs are first replicated over it (a no-op once they are). Either way the
+    result has jit's `lower(key, state, params)`, so a caller can compile ahead of the first call
+    (`.lower(...).compile()`; the call then reuses that executable)."""
     if mesh is None:
         return jax.jit(fn)
     distributed.check_divisible(strategy.population_size, mesh.size, 1)
     replicated = distributed.replicated_sharding(mesh)
     jitted = jax.jit(fn, out_shardings=(replicated, None))
-    return lambda key, state, params: jitted(*jax.device_put((key, state, params), replicated))
+    run = lambda key, state, params: jitted(*jax.device_put((key, state, params), replicated))  # noqa: E731
+    run.lower = lambda key, state, params: jitted.lower(*jax.device_put((key, state, params), replicated))
+    return run
 
 
 def make_split_generation_fn(strategy: OpenAIES, evaluate_fn: Callable, *, jit_evaluate: bool = True, mesh: Mesh | None = None) -> Callable:

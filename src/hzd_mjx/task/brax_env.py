@@ -39,11 +39,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax import envs as brax_envs
-from brax.envs import base as brax_base
 
 import mujoco
-from mujoco import mjx
+
+from hzd_mjx.mjx_import import mjx  # before brax, which imports MJX too
+from brax import envs as brax_envs  # noqa: E402
+from brax.envs import base as brax_base  # noqa: E402
 
 from hzd_mjx.config import Config, ConfigError, RewardConfig
 from hzd_mjx.hzd import frames
