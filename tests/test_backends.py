@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -133,3 +134,51 @@ def test_64_rollouts_of_a_quarter_second_on_both_backends():
 
 def test_auto_backend_is_native_on_cpu():
     assert resolve_backend("auto") == "native"
+
+
+# MJX (float32) against native (float64) on the recipe's training model (500 Hz, feet contacts), over an ES
+# population around a fresh initialisation: 2.5-s episodes, in which most of these members fall. Each member's
+# return must agree within RETURN_RTOL and each member must fall on both backends or on neither. Why 5 %: the
+# two backends integrate the same model in different precisions, so their states part slowly (0.5 s: < 5 mm,
+# the test above) and a fall comes a few ticks earlier or later; over 64 such members at 5 s,
+# benchmarks/backend_agreement.py measured a median relative return difference of 0.06 % and a largest of 3.1 %
+# (benchmarks/RESULTS.md, "MJX against native"). A real bug on either side (a wrong contact, gain, sign or rate)
+# moves returns by far more than that, or changes who falls.
+RETURN_RTOL = 0.05
+AGREEMENT_MEMBERS = 8
+
+
+@pytest.mark.slow
+def test_mjx_and_native_agree_on_the_recipes_training_episodes():
+    from hzd_mjx import es
+    from hzd_mjx.hzd.policy import make_policy
+
+    base = config_lib.load_config("recipe", ["train.native_tick=numba"])
+    config = config_lib.stage_config(base, 0)
+    env = dataclasses.replace(config.env, episode_steps=800)  # 1.6 s at 2 ms
+    config = dataclasses.replace(config, env=env, es=dataclasses.replace(config.es, population_size=AGREEMENT_MEMBERS))
+    policy = make_policy(config.policy)
+    strategy, params = es.make_policy_es(config.es, policy)
+    state = strategy.init(policy.init(jax.random.PRNGKey(0)), params)
+    keys, population, _ = es.ask_generation(strategy, jax.random.PRNGKey(1), state, params)
+    population = np.asarray(population)
+    native = make_backend(config, "native", num_envs=AGREEMENT_MEMBERS).evaluate(population, keys)
+    mjx = make_backend(config, "mjx").evaluate(population, keys)
+    native, mjx = (jax.tree.map(np.asarray, r) for r in (native, mjx))
+    fell_native, fell_mjx = (r.length_steps < env.episode_steps for r in (native, mjx))
+    assert fell_native.any() and not fell_native.all(), "the episodes should end some members, not all"
+    np.testing.assert_array_equal(fell_mjx, fell_native)
+    np.testing.assert_allclose(mjx.total_return, native.total_return, rtol=RETURN_RTOL)
+    assert not native.diverged.any() and not mjx.diverged.any()
+
+
+def test_importing_mjx_prints_nothing():
+    """MJX's optional Warp backend prints "Failed to import warp" where Warp is absent; hzd_mjx.mjx_import keeps
+    that notice out of every run's output."""
+    import subprocess
+    import sys
+
+    code = "import hzd_mjx.backends.mjx, hzd_mjx.task.brax_env"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "Failed to import" not in done.stdout + done.stderr

@@ -243,3 +243,36 @@ def test_every_preset_loads_and_validates(preset):
     config.check()
     assert config.env.episode_steps % config.env.substeps == 0
     assert config.es.population_size % 2 == 0
+
+
+def test_gpu_preset_is_the_recipe_on_mjx():
+    """configs/gpu.yaml extends the recipe: its stages, gates, stop rule, physics, rewards and controller are the
+    recipe's, so the two cannot drift apart; only the backend and the population differ."""
+    gpu, recipe = (config_lib.to_dict(config_lib.load_config(name)) for name in ("gpu", "recipe"))
+    assert gpu["train"].pop("backend") == "mjx" and recipe["train"].pop("backend") == "native"
+    assert gpu["es"].pop("population_size") > recipe["es"].pop("population_size")
+    assert gpu == recipe
+    assert len(gpu["train"]["stages"]) >= 2 and gpu["train"]["stop_when"] == "paper_suite"
+
+
+def test_a_preset_extends_another(tmp_path):
+    (tmp_path / "base.yaml").write_text("es: {sigma: 0.05, learning_rate: 0.01}\nenv: {episode_steps: 4000}\n")
+    (tmp_path / "middle.yaml").write_text("extends: base.yaml\nes: {sigma: 0.07}\n")
+    (tmp_path / "top.yaml").write_text("extends: middle.yaml\nenv: {episode_steps: 6000}\n")
+    config = config_lib.load_config(tmp_path / "top.yaml", ["es.learning_rate=0.03"])
+    assert (config.es.sigma, config.es.learning_rate, config.env.episode_steps) == (0.07, 0.03, 6000)
+    (tmp_path / "preset.yaml").write_text("extends: smoke\nes: {sigma: 0.09}\n")  # a preset name
+    smoke = config_lib.load_config("smoke")
+    extended = config_lib.load_config(tmp_path / "preset.yaml")
+    assert extended.es.sigma == 0.09 and extended.env == smoke.env and extended.train == smoke.train
+
+
+@pytest.mark.parametrize("text, message", [
+    ("extends: loop.yaml\n", r"^config: .*loop\.yaml: extends: 'loop\.yaml' extends back to this file \(a cycle"),
+    ("extends: 3\n", r"^config: .*loop\.yaml: extends: expected a preset name or a YAML path, got 3$"),
+    ("extends: no_such_preset\n", r"^config: no such config file or preset: no_such_preset$"),
+])
+def test_a_bad_extends_is_one_line(tmp_path, text, message):
+    (tmp_path / "loop.yaml").write_text(text)
+    with pytest.raises(config_lib.ConfigError, match=message):
+        config_lib.load_config(tmp_path / "loop.yaml")

@@ -302,19 +302,38 @@ def resolve_preset(name_or_path: str | pathlib.Path) -> pathlib.Path:
     raise ConfigError(f"config: no such config file or preset: {name_or_path}")
 
 
+EXTENDS_KEY = "extends"  # a preset's top-level key naming the preset (or YAML file) it builds on
+
+
+def read_preset(path: str | pathlib.Path, _seen: tuple[pathlib.Path, ...] = ()) -> dict:
+    """A preset's data with what it `extends` merged underneath: the base preset's mapping, then this file's
+    keys on top (mappings merge key by key; any other value, `train.stages` included, replaces the base's).
+    `extends` takes a preset name or a YAML path (relative paths from the file's folder first); chains are
+    followed, and a cycle is a ConfigError."""
+    resolved = resolve_preset(path)
+    try:
+        loaded = yaml.safe_load(resolved.read_text())
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"config: {resolved}: cannot be read ({error.__class__.__name__})") from None
+    except (yaml.YAMLError, ValueError, RecursionError) as error:
+        raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
+    data = loaded or {}
+    _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
+    if EXTENDS_KEY not in data:
+        return data
+    base = data.pop(EXTENDS_KEY)
+    _check(isinstance(base, str) and bool(base), f"{resolved}: {EXTENDS_KEY}", f"expected a preset name or a YAML path, got {base!r}")
+    sibling = resolved.parent / base
+    base_path = resolve_preset(sibling if sibling.is_file() else base)
+    chain = (*_seen, resolved.resolve())
+    _check(base_path.resolve() not in chain, f"{resolved}: {EXTENDS_KEY}",
+           f"{base!r} extends back to this file (a cycle: {' -> '.join(p.name for p in (*chain, base_path))})")
+    return _merge(read_preset(base_path, chain), data)
+
+
 def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
-    """Defaults <- YAML file (if any) <- overrides; validated."""
-    data: dict = {}
-    if path is not None:
-        resolved = resolve_preset(path)
-        try:
-            loaded = yaml.safe_load(resolved.read_text())
-        except (OSError, UnicodeDecodeError) as error:
-            raise ConfigError(f"config: {resolved}: cannot be read ({error.__class__.__name__})") from None
-        except (yaml.YAMLError, ValueError, RecursionError) as error:
-            raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
-        data = loaded or {}
-        _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
+    """Defaults <- YAML file (if any, with the preset it `extends`, `read_preset`) <- overrides; validated."""
+    data: dict = read_preset(path) if path is not None else {}
     command_line: dict[str, Any] = {}
     for text in overrides:
         parsed = parse_override(text)
