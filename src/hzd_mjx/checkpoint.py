@@ -275,7 +275,11 @@ class CheckpointManager:
                 raise
             except Exception as error:  # noqa: BLE001 - any failure to read means damaged
                 _warn_damaged(path, error, "using the previous checkpoint")
-        raise CheckpointError(f"checkpoint: no valid checkpoint in {self.run_dir}")
+        if not self.generations():
+            raise CheckpointError(f"checkpoint: no valid checkpoint in {self.run_dir}")
+        names = ", ".join(self.path(g).name for g in self.generations())
+        raise CheckpointError(f"checkpoint: every checkpoint in {self.run_dir} is damaged ({names}); nothing was changed: "
+                              "restore one, or start a new run in another --run-dir")
 
 
 def _read_metadata(path: pathlib.Path) -> dict:

@@ -342,6 +342,20 @@ def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequen
     return from_dict(_pin_command_line(data, command_line))
 
 
+def load_saved_config(path: str | pathlib.Path, overrides: typing.Sequence[str] = ()) -> Config:
+    """A run's config.yaml (as `save_config` wrote it: every key of every section) <- overrides. A file that
+    lacks keys (truncated, emptied, or not written by a run) raises ConfigError naming the file and the keys,
+    rather than loading the defaults in their place."""
+    data = read_preset(path)
+    _check(EXTENDS_KEY not in data, str(path), f"a run's saved config has no {EXTENDS_KEY!r}")
+    missing = sorted(set(_flatten(to_dict(Config()))) - set(_flatten(data)))
+    if missing:
+        shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        raise ConfigError(f"config: {path}: incomplete, without {shown} (a damaged or foreign file; restore it, "
+                          "or start a new run in another --run-dir)")
+    return load_config(path, overrides)
+
+
 def save_config(config: Config, path: str | pathlib.Path) -> None:
     """Writes the YAML beside `path` and renames it over `path`: a crash never leaves half a config (an
     empty config.yaml would load as the defaults)."""

@@ -33,7 +33,7 @@ from typing import Callable, NamedTuple
 
 from hzd_mjx import rundir
 
-GATES_FILE = "gates.jsonl"
+GATES_FILE = rundir.GATES_FILE
 BEST_DIR = rundir.BEST_DIR
 STAGING_DIR = "gate_tmp"  # snapshots of checkpoints waiting for or under a gate (pruning cannot touch them)
 MAX_ERROR_RATIO = 10.0

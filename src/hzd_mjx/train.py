@@ -24,7 +24,7 @@ import sys
 import time
 
 from hzd_mjx import config as config_lib
-from hzd_mjx import usage
+from hzd_mjx import rundir, usage
 from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
 
 DEFAULT_CPU_PRESET = "recipe"  # configs/recipe.yaml: stages and gates, ends at the first passing checkpoint
@@ -99,7 +99,7 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
         if not saved.exists() and not args.config:
             raise config_lib.ConfigError(f"config: --resume: {saved} not found (is {run_dir} a run directory?)")
     if args.resume and saved.exists():
-        config = config_lib.load_config(saved, overrides)
+        config = config_lib.load_saved_config(saved, overrides)
         if args.config:
             differing = _differing_keys(config_lib.to_dict(config_lib.load_config(args.config, overrides)),
                                         config_lib.to_dict(config))
@@ -116,6 +116,38 @@ def resolve_config(args: argparse.Namespace) -> tuple[config_lib.Config, pathlib
     return config, run_dir
 
 
+def check_run_dir(run_dir: pathlib.Path, resume: bool, writer: bool) -> list[int]:
+    """Whether run_dir may be used as asked; returns its checkpoints' generations (complete, not verified).
+
+    A fresh start needs a directory that holds no run (`rundir.check_fresh`). A resume continues from the newest
+    checkpoint. With none, it refuses a directory that holds a finished or damaged run's records (gates.jsonl,
+    best/, a damaged checkpoint), and starts the run again at generation 0 where it died before its first
+    checkpoint (config.yaml, and metrics.jsonl, which is set aside: `rundir.set_aside_unsaved_metrics`). Before a
+    resume appends to metrics.jsonl and gates.jsonl, their torn last lines are removed, which it says
+    (`rundir.check_records`). Only the writing process (process 0) checks.
+    """
+    complete = CheckpointManager(run_dir).generations()  # a temporary left by a killed write is no checkpoint
+    if not writer:
+        return complete
+    if not resume:
+        rundir.check_fresh(run_dir)
+    elif not complete:
+        records = [name for name in rundir.run_contents(run_dir) if name not in (rundir.CONFIG_FILE, rundir.METRICS_FILE)]
+        if records:
+            hint = (f"; train.init_params={run_dir / rundir.BEST_DIR} starts one from its best policy"
+                    if (run_dir / rundir.BEST_DIR).is_dir() else "")
+            raise rundir.RunDirError(f"--resume: {run_dir} holds no checkpoint to continue from, only a run's records "
+                                     f"({', '.join(records)}), left as they are: start a new run in another --run-dir{hint}")
+        moved = rundir.set_aside_unsaved_metrics(run_dir)
+        print(f"--resume: no generation of {run_dir} was saved yet: starting at generation 0"
+              + (f" ({moved})" if moved else ""))
+    else:
+        for message in rundir.check_records(run_dir):
+            print(f"--resume: {message}")
+    usage.check_writable_dir(run_dir, "--run-dir")
+    return complete
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -125,24 +157,17 @@ def main(argv: list[str] | None = None) -> int:
 
             distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         config, run_dir = resolve_config(args)
-        if args.process_id == 0:  # only process 0 writes
-            usage.check_writable_dir(run_dir, "--run-dir")
+        complete = check_run_dir(run_dir, bool(args.resume), writer=args.process_id == 0)
         from hzd_mjx.backends import resolve_backend
 
         backend = resolve_backend(config.train.backend)
-        complete = CheckpointManager(run_dir).generations()  # a temporary left by a killed write is no checkpoint
-        if complete and not args.resume:
-            raise config_lib.ConfigError(f"config: run directory {run_dir} already holds checkpoints; pass --resume to continue it "
-                                         "or choose a new --run-dir")
-        if args.resume and not complete:
-            print(f"--resume: no complete checkpoint in {run_dir} yet: starting at generation 0")
         from hzd_mjx.trainer import Trainer
 
         print(f"hzd_mjx.train: backend {backend}, population {config.es.population_size}, "
               f"{config.train.num_generations} generations, run dir {run_dir}")
         trainer = Trainer(config, run_dir, resume=bool(args.resume and complete),
                           log_fn=_line_logger if args.no_progress else None)
-    except (usage.UsageError, config_lib.ConfigError, CheckpointError) as error:
+    except (usage.UsageError, config_lib.ConfigError, CheckpointError, rundir.RunDirError) as error:
         print(f"error: {error}", file=sys.stderr)
         return usage.EXIT_USAGE
     except KeyboardInterrupt:
