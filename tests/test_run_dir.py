@@ -109,12 +109,13 @@ def test_resume_refuses_damaged_records(trained_run, tmp_path, capsys, name):
                     "restore it, or start a new run in another --run-dir)")
 
 
-@pytest.mark.parametrize("keep", [0, 0.5])
+@pytest.mark.parametrize("keep", [0, 0.5, -3])
 def test_resume_refuses_an_emptied_or_truncated_config(trained_run, tmp_path, capsys, keep):
+    """Cut to nothing, to half its lines, or by its last three lines (its end marker and its last keys)."""
     run_dir = _copy(trained_run, tmp_path)
     path = run_dir / rundir.CONFIG_FILE
     lines = path.read_text().splitlines(keepends=True)
-    path.write_text("".join(lines[: int(len(lines) * keep)]))
+    path.write_text("".join(lines[:keep] if keep < 0 else lines[: int(len(lines) * keep)]))
     line = _refused(capsys, run_dir, "--resume")
     assert line.startswith(f"error: config: {path}: incomplete, without ")
     assert line.endswith("(a damaged or foreign file; restore it, or start a new run in another --run-dir)")

@@ -342,14 +342,25 @@ def load_config(path: str | pathlib.Path | None = None, overrides: typing.Sequen
     return from_dict(_pin_command_line(data, command_line))
 
 
+# The last line `save_config` writes: a config.yaml without it was cut short (or written before it existed).
+END_MARKER = "# end of the resolved config (hzd_mjx)"
+# Keys a run's config.yaml may lack when it was written before END_MARKER existed; they take their defaults.
+KEYS_NEWER_THAN_MARKER = frozenset({"train.gate_timeout_s"})
+
+
 def load_saved_config(path: str | pathlib.Path, overrides: typing.Sequence[str] = ()) -> Config:
-    """A run's config.yaml (as `save_config` wrote it: every key of every section) <- overrides. A file that
-    lacks keys (truncated, emptied, or not written by a run) raises ConfigError naming the file and the keys,
-    rather than loading the defaults in their place."""
+    """A run's config.yaml (as `save_config` wrote it: every key of every section, then END_MARKER) <- overrides.
+
+    A file without END_MARKER that lacks keys (truncated, emptied, or not written by a run) raises ConfigError
+    naming the file and the keys, rather than loading the defaults in their place; only KEYS_NEWER_THAN_MARKER
+    may be missing from a file written before the marker. Keys added to the config after a file with the marker
+    was written take their defaults."""
+    path = pathlib.Path(path)
     data = read_preset(path)
     _check(EXTENDS_KEY not in data, str(path), f"a run's saved config has no {EXTENDS_KEY!r}")
-    missing = sorted(set(_flatten(to_dict(Config()))) - set(_flatten(data)))
-    if missing:
+    complete = path.read_text(errors="replace").rstrip("\n").endswith(END_MARKER)
+    missing = sorted(set(_flatten(to_dict(Config()))) - set(_flatten(data)) - KEYS_NEWER_THAN_MARKER)
+    if missing and not complete:
         shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
         raise ConfigError(f"config: {path}: incomplete, without {shown} (a damaged or foreign file; restore it, "
                           "or start a new run in another --run-dir)")
@@ -361,5 +372,5 @@ def save_config(config: Config, path: str | pathlib.Path) -> None:
     empty config.yaml would load as the defaults)."""
     path = pathlib.Path(path)
     partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    partial.write_text(yaml.safe_dump(to_dict(config), sort_keys=False) + END_MARKER + "\n")
     partial.replace(path)

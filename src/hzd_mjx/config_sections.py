@@ -457,6 +457,9 @@ class TrainConfig:
     gate_randomize: int = 0
     gate_randomize_seed: int = 1  # keep it apart from the evaluation's default seed (0), the held-out check
     gate_survival: float = 0.95
+    # A gate still running after this many seconds is stopped and recorded as failed (`gates.GateRunner`); the
+    # training goes on. The longest gate measured took about 4 minutes on 2 cores (gates.jsonl's wall_s).
+    gate_timeout_s: float = 1800.0
 
     def check(self, prefix: str = "train") -> None:
         _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
@@ -467,6 +470,7 @@ class TrainConfig:
         _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
         _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
         _check(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
+        _check(self.gate_timeout_s > 0, f"{prefix}.gate_timeout_s", f"must be > 0 s, got {self.gate_timeout_s!r}")
         _check(self.gate_randomize >= 0, f"{prefix}.gate_randomize", "must be >= 0 (0 = no randomized check)")
         _check(0 <= self.gate_randomize_seed < 2**63, f"{prefix}.gate_randomize_seed", "must be in [0, 2^63)")
         _check(0.0 < self.gate_survival <= 1.0, f"{prefix}.gate_survival", f"must be in (0, 1], got {self.gate_survival}")

@@ -28,6 +28,8 @@ import multiprocessing
 import os
 import pathlib
 import shutil
+import signal
+import threading
 import time
 from typing import Callable, NamedTuple
 
@@ -123,8 +125,32 @@ def run_gate(checkpoint_dir: str, num_threads: int = 1) -> dict:
             "wall_s": round(time.perf_counter() - start, 3)}
 
 
-def _gate_process(gate_fn: Callable[[str], dict], checkpoint_dir: str, result_path: str, log_path: str) -> None:
-    """The second process: runs gate_fn(checkpoint_dir), writes its record (or the error) to result_path."""
+def _die_with_parent(parent_pid: int) -> None:
+    """Ends this process when the trainer that started it is gone, however it ended (a SIGKILL included): on
+    Linux the kernel's parent-death signal, and everywhere a daemon thread that polls the parent's pid."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the thread below alone
+        pass
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _gate_process(gate_fn: Callable[[str], dict], checkpoint_dir: str, result_path: str, log_path: str,
+                  parent_pid: int) -> None:
+    """The second process: runs gate_fn(checkpoint_dir), writes its record (or the error) to result_path. It
+    ignores the terminal's Ctrl-C (the trainer decides when a gate stops) and ends with the trainer."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent_pid)
     log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(log, 1)
     os.dup2(log, 2)
@@ -174,12 +200,16 @@ class GateRunner:
         runner.finish()                 # at the end: waits for the running gate and the newest waiting one
 
     gate_fn(checkpoint_dir) -> record runs in the second process (a module-level function, for 'spawn');
-    in_process=True runs it at submit instead (tests)."""
+    in_process=True runs it at submit instead (tests). A gate process that crashes, is killed or runs longer
+    than timeout_s (`train.gate_timeout_s`; then stopped) gives a record with `error` and passed false; the
+    next checkpoint is gated as usual. The gate process never outlives the trainer (`_die_with_parent`)."""
 
-    def __init__(self, run_dir: str | pathlib.Path, gate_fn: Callable[[str], dict] = run_gate, in_process: bool = False):
+    def __init__(self, run_dir: str | pathlib.Path, gate_fn: Callable[[str], dict] = run_gate, in_process: bool = False,
+                 timeout_s: float = 1800.0):
         self.run_dir = pathlib.Path(run_dir)
         self.gate_fn = gate_fn
         self.in_process = in_process
+        self.timeout_s = float(timeout_s)
         self.staging = self.run_dir / STAGING_DIR
         self._context = multiprocessing.get_context("spawn")
         self._running: tuple[multiprocessing.process.BaseProcess, int, pathlib.Path] | None = None
@@ -224,8 +254,12 @@ class GateRunner:
     def poll(self) -> list[dict]:
         """The records of gates that finished since the last call (written to gates.jsonl); starts the waiting one."""
         finished = []
-        if self._running is not None and not self._running[0].is_alive():
-            finished.append(self._collect())
+        if self._running is not None:
+            if not self._running[0].is_alive():
+                finished.append(self._collect())
+            elif time.perf_counter() - self._started > self.timeout_s:
+                _stop(self._running[0])
+                finished.append(self._collect(f"gate timed out after {self.timeout_s:g} s (train.gate_timeout_s) and was stopped"))
         if self._running is None and self._waiting is not None:
             generation, snapshot = self._waiting
             self._waiting = None
@@ -238,18 +272,21 @@ class GateRunner:
             else:
                 result = snapshot.with_suffix(".json")
                 process = self._context.Process(target=_gate_process, daemon=True,
-                                                args=(self.gate_fn, str(snapshot), str(result), str(snapshot.with_suffix(".log"))))
+                                                args=(self.gate_fn, str(snapshot), str(result), str(snapshot.with_suffix(".log")),
+                                                      os.getpid()))
                 process.start()
                 self._running = (process, generation, snapshot)
                 self._started = time.perf_counter()
         return finished
 
-    def _collect(self) -> dict:
+    def _collect(self, error: str | None = None) -> dict:
         process, generation, snapshot = self._running
         process.join()
         self._running = None
         result = snapshot.with_suffix(".json")
-        if result.exists():
+        if error is not None:
+            record = {"error": error}
+        elif result.exists():
             record = json.loads(result.read_text())
         else:
             log = snapshot.with_suffix(".log")
@@ -261,6 +298,8 @@ class GateRunner:
 
     def _report(self, generation: int, snapshot: pathlib.Path, record: dict, started: float) -> dict:
         record = {"generation": generation, **{k: v for k, v in record.items() if k != "generation"}}
+        if "error" in record:
+            record["passed"] = False
         record.setdefault("wall_s", round(time.perf_counter() - started, 3))
         record["best"] = "score" in record and (self.best is None or score_key(record) > score_key(self.best))
         if record["best"]:
@@ -279,12 +318,14 @@ class GateRunner:
         while self._running is not None or self._waiting is not None:
             if self._running is not None:
                 if not wait:
-                    self._running[0].terminate()
-                    self._running[0].join()
+                    _stop(self._running[0])
                     shutil.rmtree(self._running[2], ignore_errors=True)
+                    for suffix in (".json", ".log"):
+                        self._running[2].with_suffix(suffix).unlink(missing_ok=True)
                     self._running = None
                     break
-                self._running[0].join()
+                remaining = self.timeout_s - (time.perf_counter() - self._started)
+                self._running[0].join(max(remaining, 0.0) + 0.05)  # poll stops it once it is over time
             finished += self.poll()
         if self._waiting is not None:
             shutil.rmtree(self._waiting[1], ignore_errors=True)
@@ -292,6 +333,15 @@ class GateRunner:
         if self.staging.exists() and not any(self.staging.iterdir()):
             self.staging.rmdir()
         return finished
+
+
+def _stop(process: multiprocessing.process.BaseProcess, grace_s: float = 5.0) -> None:
+    """SIGTERM, then SIGKILL after grace_s; returns once the process is gone."""
+    process.terminate()
+    process.join(grace_s)
+    if process.is_alive():
+        process.kill()
+        process.join()
 
 
 def describe_best(run_dir: str | pathlib.Path, runner: GateRunner) -> str | None:

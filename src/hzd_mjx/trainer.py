@@ -285,7 +285,8 @@ class Trainer:
         runner = None
         gating = any(self.stage_config(i).train.gate_every > 0 for i in range(max(len(self.stages), 1)))
         if self.is_writer and gating:
-            runner = self.gate_runner if self.gate_runner is not None else gates_lib.GateRunner(self.run_dir)
+            runner = (self.gate_runner if self.gate_runner is not None
+                      else gates_lib.GateRunner(self.run_dir, timeout_s=cfg.gate_timeout_s))
         previous = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         bar = _progress(cfg.num_generations, self.generation, enabled=progress and self.is_writer)
         finished_cleanly = False
@@ -321,7 +322,8 @@ class Trainer:
             if runner is not None:
                 if self.stop_reason is None and not self._stop_requested and path is not None:
                     self._gate_results(runner.submit(path, self.generation), writer)
-                self._gate_results(runner.finish(wait=True), writer)
+                # Interrupted (Ctrl-C, SIGTERM): the running gate is stopped, not waited for.
+                self._gate_results(runner.finish(wait=not self._stop_requested), writer)
                 line = gates_lib.describe_best(self.run_dir, runner)
                 if line:
                     print(line)
