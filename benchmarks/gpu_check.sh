@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU figures for benchmarks/RESULTS.md, in one run of under 8 minutes on one GPU.
+# The GPU figures for benchmarks/RESULTS.md, in one run of under 10 minutes on one GPU.
 #
 #   bash benchmarks/gpu_check.sh [OUT_DIR]        # default OUT_DIR: $OUT if set, else benchmarks/gpu_results
 #
@@ -12,6 +12,8 @@
 #   mjx_1024.json   MJX closed loop at 1024
 #   native_256.json the native backend at 256 on this machine's CPU cores, for comparison
 #   latency.json    one robot's control step, JAX on the GPU machine's CPU and the export (numba)
+#   train_gpu.json  3 generations of the gpu preset (the recipe on MJX) from scratch, as `python -m hzd_mjx.train`
+#                   runs them: compile_s, seconds per generation, samples/s (from its metrics.jsonl)
 # Each MJX measurement is a separate XLA compile (reported as compile_s, never inside a rate).
 set -u
 cd "$(dirname "$0")/.."
@@ -43,4 +45,12 @@ step mjx_1024 55 "$PY" "${MJX[@]}" --batch 1024 --measure closed --json "$DIR/mj
 step native_256 45 "$PY" benchmarks/throughput.py --backend native --config cpu --batch 256 --episode-steps 500 \
   --repeats 2 --measure raw replay closed --json "$DIR/native_256.json"
 step latency 25 "$PY" benchmarks/latency.py --ticks 5000 --repeats 2 --json "$DIR/latency.json"
+step train_gpu 150 "$PY" -m hzd_mjx.train --config gpu --no-progress --run-dir "$DIR/train_gpu" \
+  train.num_generations=3 train.checkpoint_every=3
+"$PY" - "$DIR/train_gpu/metrics.jsonl" >"$DIR/train_gpu.json" <<'PYEOF' || echo "== train_gpu: no metrics" >&2
+import json, sys
+rows = [json.loads(line) for line in open(sys.argv[1])]
+keys = ("generation", "compile_s", "wall_s", "samples", "samples_per_s", "mean_return", "mean_length_steps")
+print(json.dumps({"preset": "gpu", "generations": [{k: row.get(k) for k in keys} for row in rows]}, indent=1))
+PYEOF
 echo "== done in $(( $(date +%s) - START ))s; JSON in $DIR" >&2

@@ -253,3 +253,24 @@ def test_a_gate_process_that_crashes_writes_an_error_line(tmp_path):
         (run_dir / gates.GATES_FILE).unlink()
     assert not (run_dir / "best").exists() and path.exists()
     assert json.loads(json.dumps(record))  # a plain JSON line
+
+
+def _passing_gate(checkpoint_dir: str) -> dict:
+    generation = checkpoint.load_params(checkpoint_dir)[2]["generation"]
+    return {"generation": generation, "passed": generation >= 2, "num_pass": 12 if generation >= 2 else 7,
+            "num_total": 12, "score": [12 if generation >= 2 else 7, 1.0, -1.0], "scenarios": {}, "wall_s": 0.0}
+
+
+def test_the_progress_line_of_a_gated_run_has_no_eta_and_gives_seconds(tmp_path, capsys):
+    """A run that stops at its first passing gate has no known length: no 'N/2000' and no ETA; the stage, what
+    ends it, the last and the best gate, and the mean episode in seconds instead."""
+    stages = ('train.stages=[{name: short, until: {mean_episode_s: 0.05, for_generations: 1}}, '
+              '{name: gated, overrides: {train.gate_every: 1}}]')
+    config = config_lib.load_config("smoke", [*TINY, "train.num_generations=2000", "train.stop_when=paper_suite", stages])
+    trainer = Trainer(config, tmp_path / "run", gate_runner=gates.GateRunner(tmp_path / "run", _passing_gate, in_process=True))
+    records = trainer.run(progress=True)
+    err = capsys.readouterr().err
+    assert [r["generation"] for r in records] == [1, 2]
+    assert "/2000" not in err and "<" not in err.split("]")[0]  # tqdm's '[elapsed<remaining' only with a total
+    assert f"len={records[-1]['mean_episode_s']:.2f}s" in err
+    assert "stage=2/2 gated to the end" in err and "gate=12/12 pass" in err and "gate_best=12/12 (gen 2)" in err

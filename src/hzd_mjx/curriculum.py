@@ -71,6 +71,17 @@ def describe(stages: Sequence[StageConfig], progress: StageProgress, first_gener
     return f"{line} ({reason})" if reason else line
 
 
+def condition(stage: StageConfig, progress: StageProgress) -> str:
+    """What ends `stage`, and how far the run is, for the progress line: 'until episode >= 8.5 s x3 (1/3)',
+    'until generation 200', or 'to the end' (the last stage, or one without `until`)."""
+    until = stage.until
+    if until is None:
+        return "to the end"
+    if until.generation:
+        return f"until generation {until.generation}"
+    return f"until episode >= {until.mean_episode_s:g} s x{until.for_generations} ({progress.streak}/{until.for_generations})"
+
+
 def to_metadata(progress: StageProgress) -> dict:
     return {"stage_index": progress.index, "stage_streak": progress.streak,
             "stage_last_mean_episode_s": progress.last_mean_episode_s}

@@ -192,7 +192,7 @@ def _line_logger(record: dict) -> None:
     extra = f"  stage {record['stage_index'] + 1}" if "stage_index" in record else ""
     extra += f"  gate: {record['gate']}" if "gate" in record else ""
     print(f"gen {record['generation']:5d}  mean {record['mean_return']:9.2f}  best {record['best_fitness']:9.2f}  "
-          f"len {record['mean_length_steps']:7.0f}  {record['samples_per_s']:9.0f} samples/s{extra}", flush=True)
+          f"len {record['mean_episode_s']:6.2f} s  {record['samples_per_s']:9.0f} samples/s{extra}", flush=True)
 
 
 if __name__ == "__main__":

@@ -288,7 +288,9 @@ class Trainer:
             runner = (self.gate_runner if self.gate_runner is not None
                       else gates_lib.GateRunner(self.run_dir, timeout_s=cfg.gate_timeout_s))
         previous = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-        bar = _progress(cfg.num_generations, self.generation, enabled=progress and self.is_writer)
+        # An ETA only where the run's length is known: a run that stops at a passing gate has none.
+        total = cfg.num_generations if cfg.stop_when == "never" else None
+        bar = _progress(total, self.generation, enabled=progress and self.is_writer)
         finished_cleanly = False
         try:
             while self.generation < cfg.num_generations and not self._stop_requested and self.stop_reason is None:
@@ -309,13 +311,7 @@ class Trainer:
                 if self.log_fn is not None:
                     self.log_fn({**record, "gate": runner.status()} if runner is not None else record)
                 bar.update(1)
-                postfix = dict(gen=record["generation"], mean=f"{record['mean_return']:.1f}", best=f"{record['best_fitness']:.1f}",
-                               len=f"{record['mean_length_steps']:.0f}", sps=f"{record['samples_per_s']:.0f}")
-                if self.stages:
-                    postfix["stage"] = f"{self.progress.index + 1}/{len(self.stages)}"
-                if runner is not None:
-                    postfix["gate"] = runner.status()
-                bar.set_postfix(**postfix)
+                bar.set_postfix(**self._postfix(record, runner))
                 if self.generation < cfg.num_generations and not self._stop_requested and self.stop_reason is None:
                     self._advance(self.generation)
             path = self.save(records[-1] if records else None)
@@ -337,6 +333,20 @@ class Trainer:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         return records
+
+    def _postfix(self, record: dict, runner: gates_lib.GateRunner | None) -> dict[str, str]:
+        """The progress line's fields: generation, mean and best return, mean episode (s), samples/s, the stage
+        and what ends it, the last gate's result and the best gate so far."""
+        postfix = dict(gen=str(record["generation"]), mean=f"{record['mean_return']:.1f}", best=f"{record['best_fitness']:.1f}",
+                       len=f"{record['mean_episode_s']:.2f}s", sps=f"{record['samples_per_s']:.0f}")
+        if self.stages:
+            postfix["stage"] = (f"{self.progress.index + 1}/{len(self.stages)} {self.stage.name} "
+                                f"{curriculum.condition(self.stage, self.progress)}")
+        if runner is not None:
+            postfix["gate"] = runner.status()
+            if runner.best is not None:
+                postfix["gate_best"] = f"{runner.best['num_pass']}/{runner.best['num_total']} (gen {runner.best['generation']})"
+        return postfix
 
     def _gate_results(self, results: list[dict], writer: "_MetricsWriter | None") -> None:
         """Prints each finished gate; with train.stop_when: paper_suite the first that passes ends the run."""
@@ -401,8 +411,8 @@ class _NoProgress:
         pass
 
 
-def _progress(total: int, initial: int, enabled: bool):
-    """A tqdm bar (generation, returns, episode length, samples/s, ETA), or nothing."""
+def _progress(total: int | None, initial: int, enabled: bool):
+    """A tqdm bar (generation, returns, episode length, samples/s; an ETA when total is known), or nothing."""
     if not enabled:
         return _NoProgress()
     from tqdm.auto import tqdm
