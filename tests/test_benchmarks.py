@@ -8,6 +8,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hzd_mjx import config as config_lib
@@ -77,3 +78,26 @@ def test_latency_writes_rows(tmp_path):
         assert {"path", "device", "batch", "median_us", "p99_us", "max_us"} <= set(row)
         _positive(row, ("median_us", "mean_us", "p99_us", "max_us"))
 
+
+
+def _json(script: str, *args: str, tmp_path: pathlib.Path) -> dict:
+    out = tmp_path / f"{script}.json"
+    subprocess.run([sys.executable, str(BENCHMARKS / f"{script}.py"), *args, "--json", str(out)], check=True, timeout=900)
+    return json.loads(out.read_text())
+
+
+@pytest.mark.slow
+def test_backend_agreement_writes_its_figures(tmp_path):
+    row = _json("backend_agreement", "--population", "4", "--episode-s", "0.2", tmp_path=tmp_path)
+    assert row["stage"] == "walk-5s" and row["population"] == 4 and row["physics_dt_s"] == 0.002
+    for key in ("spearman", "mean_return_rel_diff", "median_abs_rel_diff", "same_outcome"):
+        assert np.isfinite(row[key]), key
+    assert len(row["members"]["native"]["return"]) == len(row["members"]["mjx"]["return"]) == 4
+
+
+def test_memory_samples_a_run(tmp_path):
+    row = _json("memory", "--generations", "22", "--gate-every", "0", "--interval", "0.2",
+                "env.episode_steps=200", "es.population_size=4", tmp_path=tmp_path)
+    assert row["generations"] == 22 and row["gates_run"] == 0
+    assert row["trainer_mb_at_end"] > 100 and row["trainer_peak_mb"] >= row["trainer_mb_at_end"]
+    assert row["samples"][-1]["generation"] >= 20 and np.isfinite(row["growth"])
