@@ -194,14 +194,14 @@ class RewardConfig:
     foot_distance: float = 0.1
     # Error scales (1 / characteristic error^2) and targets.
     vx_scale: float = 10.0  # 1/(m/s)^2
-    vy_scale: float = 10.0
+    vy_scale: float = 10.0  # 1/(m/s)^2
     height_scale: float = 100.0  # 1/m^2
-    height_target_m: float = 0.95
+    height_target_m: float = 0.95  # the pelvis height the height term rewards
     torque_scale: float = 1e-4  # 1/(N m)^2, on the mean squared joint torque
     com_scale: float = 100.0  # 1/m^2, on the COM's horizontal distance from the feet's midpoint
     orientation_scale: float = 20.0  # 1/rad^2, on roll^2 + pitch^2 + yaw^2
     angvel_scale: float = 1.0  # 1/(rad/s)^2
-    foot_distance_target_m: float = 0.27
+    foot_distance_target_m: float = 0.27  # the lateral distance between the feet the foot_distance term rewards
     foot_distance_scale: float = 100.0  # 1/m^2
     alive_bonus: float = 0.0  # added every tick while not fallen
     # Beyond the paper (0 = off): per-step tracking, on the mean velocity error (actual - command) over the
@@ -320,18 +320,18 @@ class PolicyConfig:
     pelvis heading frame; the desired and the step-averaged velocity share a range.
     """
 
-    hidden_sizes: tuple[int, ...] = (32, 32, 32, 32)
+    hidden_sizes: tuple[int, ...] = (32, 32, 32, 32)  # ReLU hidden layers; the paper's 4 x 32 give 5069 parameters
     final_layer_scale: float = 0.01  # init: last layer's weights times this, so outputs start near 0.5
     vx_range_mps: Range = (-1.0, 1.5)  # desired and step-averaged forward velocity
     vy_range_mps: Range = (-0.5, 0.5)  # desired and step-averaged lateral velocity
     error_vx_range_mps: Range = (-1.0, 1.0)  # step-averaged velocity error (actual - desired)
-    error_vy_range_mps: Range = (-0.5, 0.5)
+    error_vy_range_mps: Range = (-0.5, 0.5)  # step-averaged lateral velocity error
     roll_range_rad: Range = (-0.5, 0.5)  # pelvis ZYX Euler angles
-    pitch_range_rad: Range = (-0.5, 0.5)
-    yaw_range_rad: Range = (-0.5, 0.5)
+    pitch_range_rad: Range = (-0.5, 0.5)  # pelvis pitch
+    yaw_range_rad: Range = (-0.5, 0.5)  # pelvis yaw (world frame; no heading command yet)
     roll_rate_range_radps: Range = (-3.0, 3.0)  # Euler angle rates
-    pitch_rate_range_radps: Range = (-3.0, 3.0)
-    yaw_rate_range_radps: Range = (-3.0, 3.0)
+    pitch_rate_range_radps: Range = (-3.0, 3.0)  # pitch rate
+    yaw_rate_range_radps: Range = (-3.0, 3.0)  # yaw rate
     # Beyond the paper. True: in left stance the policy sees the mirrored robot (`policy.MIRROR_SIGNS`:
     # the lateral inputs' signs flipped), as its outputs are right-stance coefficients (Eq. 11), so that
     # the controller is mirror-symmetric as a whole. False (the paper's reading): the same inputs in both.
@@ -357,14 +357,14 @@ class ESConfig:
     """OpenAI-ES (Salimans et al. 2017) with antithetic pairs and centred ranks."""
 
     population_size: int = 64  # members per generation (pairs * 2); must divide over devices/processes
-    sigma: float = 0.02
+    sigma: float = 0.02  # the perturbations' standard deviation, in parameter units
     sigma_decay: float = 1.0  # sigma *= decay each generation
-    sigma_min: float = 0.001
-    learning_rate: float = 0.01
+    sigma_min: float = 0.001  # sigma_decay stops here
+    learning_rate: float = 0.01  # AdamW's step size on the ES gradient estimate
     learning_rate_decay: float = 1.0  # multiplicative per generation
-    learning_rate_min: float = 0.0
-    weight_decay: float = 0.005
-    episodes_per_member: int = 1
+    learning_rate_min: float = 0.0  # learning_rate_decay stops here
+    weight_decay: float = 0.005  # AdamW's decoupled weight decay
+    episodes_per_member: int = 1  # episodes averaged into each member's fitness (each from its own key)
     # sigma times this on the policy's final-layer biases: they set the controller's outputs directly
     # (at the start the hidden activations are near zero), so a larger noise there explores the
     # controller's bounds without shaking every weight.
@@ -436,10 +436,10 @@ class TrainConfig:
     """The host loop: backend, length, checkpoints."""
 
     backend: str = "auto"  # 'auto' (mjx on GPU, native on CPU), 'native' or 'mjx'
-    num_generations: int = 300
-    seed: int = 0
+    num_generations: int = 300  # the run ends after this generation (or earlier: stop_when)
+    seed: int = 0  # the run's PRNG seed: initial parameters, perturbations, episodes (--seed N)
     checkpoint_every: int = 10  # generations
-    keep_checkpoints: int = 3
+    keep_checkpoints: int = 3  # the newest this many gen_NNNNNN/ are kept (best/ is never pruned)
     num_threads: int = 0  # native backend threads; 0 = all cores
     # The native backend's control tick: 'jax' (the task's jitted, vmapped tick, the reference) or 'numba' (the
     # same tick compiled as one multi-threaded loop over the batch, `backends/native_kernel.py`: faster at
@@ -456,7 +456,7 @@ class TrainConfig:
     # seed gate_randomize_seed), which passes when at least gate_survival of them walk to the end (`gates`).
     gate_randomize: int = 0
     gate_randomize_seed: int = 1  # keep it apart from the evaluation's default seed (0), the held-out check
-    gate_survival: float = 0.95
+    gate_survival: float = 0.95  # fraction of the gate_randomize models that must walk to the end
     # A gate still running after this many seconds is stopped and recorded as failed (`gates.GateRunner`); the
     # training goes on. The longest gate measured took about 4 minutes on 2 cores (gates.jsonl's wall_s).
     gate_timeout_s: float = 1800.0
