@@ -62,6 +62,7 @@ def _native_rollout(config, thetas, episodes, inject=None):
     return result, np.stack(path, axis=1), backend
 
 
+@pytest.mark.slow
 def test_mjx_float32_and_native_float64_agree_for_half_a_second(config, thetas, episodes, mjx_clean):
     _, mjx_path = mjx_clean
     native_result, native_path, _ = _native_rollout(config, thetas, episodes)
@@ -72,6 +73,7 @@ def test_mjx_float32_and_native_float64_agree_for_half_a_second(config, thetas, 
     assert np.all(error[alive] < 0.005), error
 
 
+@pytest.mark.slow
 def test_same_key_same_start_command_and_pushes_on_both_backends(config, mjx_backend, thetas, keys, episodes):
     # Both members of the pair got identical schedules...
     jax.tree.map(lambda x: np.testing.assert_array_equal(x[0], x[1]), episodes)
@@ -87,6 +89,7 @@ def test_same_key_same_start_command_and_pushes_on_both_backends(config, mjx_bac
     np.testing.assert_array_equal(np.asarray(native.episodes(keys).command), np.asarray(episodes.command))
 
 
+@pytest.mark.slow
 def test_nan_in_one_native_simulation_is_a_fall_with_the_worst_return(config, thetas, episodes):
     clean, _, _ = _native_rollout(config, thetas, episodes)
 
@@ -106,6 +109,7 @@ def test_nan_in_one_native_simulation_is_a_fall_with_the_worst_return(config, th
     assert backend.num_diverged == 1
 
 
+@pytest.mark.slow
 def test_nan_in_one_mjx_rollout_is_a_fall_with_the_worst_return(mjx_backend, thetas, episodes, mjx_clean):
     clean, _ = mjx_clean
     poisoned = episodes.replace(height_noise_m=episodes.height_noise_m.at[3].set(jnp.nan))
@@ -117,6 +121,7 @@ def test_nan_in_one_mjx_rollout_is_a_fall_with_the_worst_return(mjx_backend, the
         assert np.all(np.isfinite(leaf))
 
 
+@pytest.mark.slow
 def test_64_rollouts_of_a_quarter_second_on_both_backends():
     """Batch 64 (jax 0.10.2 deadlocked a vmapped mjx.step of Cassie from batch 32 on CPUs)."""
     config = config_lib.load_config(None, ["env.episode_steps=500"])  # 0.25 s at 0.5 ms
@@ -172,6 +177,7 @@ def test_mjx_and_native_agree_on_the_recipes_training_episodes():
     assert not native.diverged.any() and not mjx.diverged.any()
 
 
+@pytest.mark.slow
 def test_importing_mjx_prints_nothing():
     """MJX's optional Warp backend prints "Failed to import warp" where Warp is absent; hzd_mjx.mjx_import keeps
     that notice out of every run's output."""

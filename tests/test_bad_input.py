@@ -182,6 +182,7 @@ def _copy(run_dir: pathlib.Path, tmp_path: pathlib.Path) -> pathlib.Path:
     return pathlib.Path(shutil.copytree(run_dir, tmp_path / "run"))
 
 
+@pytest.mark.slow
 def test_resume_with_the_same_config_goes_on(trained_run, tmp_path):
     run_dir = _copy(trained_run, tmp_path)
     # The first command line plus --resume, with more generations (the run crashed, or is being extended).

@@ -32,6 +32,7 @@ def _positive(row: dict, keys) -> None:
         assert isinstance(row[key], (int, float)) and row[key] > 0, (key, row[key])
 
 
+@pytest.mark.slow
 def test_throughput_native_writes_rows(tmp_path):
     rows = _run("throughput", "--backend", "native", "--batch", "4", "--episode-steps", "16", "--repeats", "1",
                 tmp_path=tmp_path)
@@ -43,6 +44,7 @@ def test_throughput_native_writes_rows(tmp_path):
     assert row["replay_identical"] is True  # the replay re-ran the closed loop's physics exactly
 
 
+@pytest.mark.slow
 def test_throughput_mjx_writes_rows(tmp_path):
     # One measurement only: every MJX measurement is a separate 20-30 s compile on these CPUs.
     rows = _run("throughput", "--backend", "mjx", "--batch", "2", "--episode-steps", "4", "--repeats", "1",
@@ -71,6 +73,7 @@ def test_throughput_episode_steps_config_keeps_the_presets_episode():
             throughput.parse_args(["--episode-steps", bad])
 
 
+@pytest.mark.slow
 def test_latency_writes_rows(tmp_path):
     rows = _run("latency", "--ticks", "50", "--warmup", "5", "--repeats", "1", tmp_path=tmp_path)
     assert {row["path"] for row in rows} == {"jax_jit", "export"}
@@ -95,6 +98,7 @@ def test_backend_agreement_writes_its_figures(tmp_path):
     assert len(row["members"]["native"]["return"]) == len(row["members"]["mjx"]["return"]) == 4
 
 
+@pytest.mark.slow
 def test_memory_samples_a_run(tmp_path):
     row = _json("memory", "--generations", "22", "--gate-every", "0", "--interval", "0.2",
                 "env.episode_steps=200", "es.population_size=4", tmp_path=tmp_path)

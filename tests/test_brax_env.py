@@ -14,6 +14,9 @@ from hzd_mjx import config as config_lib
 from hzd_mjx.robot import names
 from hzd_mjx.task import brax_env, episode as episode_lib, observation, reward as reward_lib
 
+# Every test here compiles the brax environment's jitted reset and step (tens of seconds each).
+pytestmark = pytest.mark.slow
+
 @pytest.fixture(scope="module")
 def config():
     return config_lib.load_config(None, ["env.model_variant=feet", "env.solver_iterations=2", "env.ls_iterations=4"])
@@ -53,6 +56,7 @@ def _motor_dofs(env) -> np.ndarray:
     return env.layout.joint_qvel[list(names.MOTOR_IN_JOINTS)]
 
 
+@pytest.mark.slow
 def test_reset_and_step_jit_and_give_finite_observations_of_the_declared_size(env, config, key, first, step_fn):
     assert env.observation_size == brax_env.OBSERVATION_SIZE == 41
     assert env.action_size == 10 and env.backend == "mjx"
@@ -112,6 +116,7 @@ def test_diverged_physics_is_done_with_zero_reward_and_keeps_the_finite_state(en
     np.testing.assert_array_equal(np.asarray(state.pipeline_state.qpos), np.asarray(first.pipeline_state.qpos))
 
 
+@pytest.mark.slow
 def test_registration_happens_on_request_not_at_import(config):
     code = ("import brax.envs, hzd_mjx.task.brax_env as b; "
             "assert b.ENV_NAME not in brax.envs._envs; b.register(); assert b.ENV_NAME in brax.envs._envs")
@@ -132,6 +137,7 @@ def test_a_model_with_another_timestep_is_refused(config):
         brax_env.CassieWalkEnv(config, model)
 
 
+@pytest.mark.slow
 def test_one_ppo_iteration_trains_on_the_env(env, first):
     from brax.training.agents.ppo import train as ppo
 

@@ -245,6 +245,7 @@ def _joint_trajectory(t):
     return STANDING_Q14 + 0.1 * np.sin(3.0 * t + np.arange(14)).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_phase_swaps_start_posture_and_impact_invariance(tick_fns, theta):
     cfg, tick = tick_fns["default"]
     state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(2))
@@ -327,6 +328,7 @@ def test_nominal_step_end_posture_carries_targets_not_measurements(tick_fns, the
     assert len(offsets) == 3
 
 
+@pytest.mark.slow
 def test_width_and_lean_leaks_shrink_the_carried_hip_rolls(tick_fns, theta):
     """width_leak / lean_leak: at each swap the carried end posture is the nominal one, except that its hip
     rolls lose those fractions of their width (r_left - r_right) / 2 and lean (r_left + r_right) / 2."""
@@ -385,6 +387,7 @@ def test_gains_feet_and_torso_terms(tick_fns, theta):
     assert float(targets.q_des[swing_foot]) == pytest.approx(expected, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_foot_placement_offsets_and_step_averages(tick_fns, theta):
     cfg, tick = tick_fns["fixed_kfp"]
     yaw = np.pi / 2
@@ -420,6 +423,7 @@ def test_foot_placement_offsets_and_step_averages(tick_fns, theta):
     np.testing.assert_allclose(diff[: tick_index(1.0), others], 0.0, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lateral_derivative", ["mid_step", "step_means"])
 def test_lateral_derivative_differences_mid_steps_or_step_means(policy, theta, lateral_derivative):
     """Three steps at lateral velocities a, b, c (0.35 s each, yaw 0): at the third capture, Eq. (5) with Kpy 0.3,
@@ -438,6 +442,7 @@ def test_lateral_derivative_differences_mid_steps_or_step_means(policy, theta, l
     np.testing.assert_allclose(state.foot_offset[1], 0.3 * c + 0.2 * derivative, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_touchdown_swap(tick_fns, theta):
     for name, expected_swap in (("touchdown", 0.176), ("default", 0.35)):
         cfg, tick = tick_fns[name]
@@ -505,6 +510,7 @@ def test_mirror_observation_makes_left_stance_see_the_mirrored_right_stance(mirr
     np.testing.assert_allclose(obs_right, np.asarray(plain), atol=0)
 
 
+@pytest.mark.slow
 def test_jit_vmap_over_64_candidates_gives_finite_torques_within_limits(policy, layout):
     cfg = ControllerConfig()
     num = 64

@@ -105,6 +105,7 @@ def test_seed_option_overrides_train_seed():
     assert np.array_equal(means[7], np.asarray(again))
 
 
+@pytest.mark.slow
 def test_stages_in_one_run_and_resume_across_a_stage_change(tmp_path, capsys):
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert main(["--config", "smoke", "--run-dir", str(straight), *TINY, STAGES, "train.num_generations=5"]) == 0
@@ -140,6 +141,7 @@ def _untrained_checkpoint(run_dir: pathlib.Path, *overrides: str) -> pathlib.Pat
     return checkpoint.CheckpointManager(run_dir).save(1, None, mean, config_lib.to_dict(config))
 
 
+@pytest.mark.slow
 def test_gate_passes_for_the_shipped_policy_and_fails_for_an_untrained_one(tmp_path):
     shipped = gates.run_gate(str(ROOT / "checkpoints" / "cassie_walk" / "best"))
     assert shipped["passed"] and shipped["num_pass"] == shipped["num_total"] == len(gates.PAPER_SUITE) == 12
@@ -175,6 +177,7 @@ def test_judge_counts_the_robustness_check_as_one_more_entry():
     assert gates.score_key(fragile) < gates.score_key(robust)
 
 
+@pytest.mark.slow
 def test_a_gate_with_gate_randomize_runs_the_randomized_models(tmp_path):
     """train.gate_randomize, read from the checkpoint's config, adds fixed_speed on that many randomized models:
     an untrained policy falls on every one (and fails the nominal suite)."""
@@ -205,6 +208,7 @@ def _fake_gate(checkpoint_dir: str) -> dict:
             "score": [num_pass, 1.0, -1.0], "scenarios": {}, "wall_s": 0.0}
 
 
+@pytest.mark.slow
 def test_best_survives_pruning_and_stop_when_ends_the_run(tmp_path, capsys):
     run_dir = tmp_path / "run"
     config = config_lib.load_config("smoke", [*TINY, "train.keep_checkpoints=1", "train.num_generations=3",
@@ -225,6 +229,7 @@ def test_best_survives_pruning_and_stop_when_ends_the_run(tmp_path, capsys):
     assert checkpoint.load_params(run_dir / "best")[2]["generation"] == 4
 
 
+@pytest.mark.slow
 def test_a_stage_sets_its_own_gate_every(tmp_path):
     """No gates in stage 'quiet' (generations 1-2, gate_every 0), then a gate every generation in 'gated'."""
     run_dir = tmp_path / "run"
@@ -261,6 +266,7 @@ def _passing_gate(checkpoint_dir: str) -> dict:
             "num_total": 12, "score": [12 if generation >= 2 else 7, 1.0, -1.0], "scenarios": {}, "wall_s": 0.0}
 
 
+@pytest.mark.slow
 def test_the_progress_line_of_a_gated_run_has_no_eta_and_gives_seconds(tmp_path, capsys):
     """A run that stops at its first passing gate has no known length: no 'N/2000' and no ETA; the stage, what
     ends it, the last and the best gate, and the mean episode in seconds instead."""

@@ -319,6 +319,7 @@ print(report["scenarios"]["short_walk"].get("video"), report["scenarios"]["short
 """
 
 
+@pytest.mark.slow
 def test_video_writes_an_mp4_of_cassie(tmp_path, monkeypatch):
     from hzd_mjx.evaluate.video import probe_backend
 

@@ -12,6 +12,9 @@ import pytest
 from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.evaluate import runner, scenarios, suite
 
+# Every test here shares one module fixture that evaluates the shipped policy on both ticks (minutes).
+pytestmark = pytest.mark.slow
+
 SHIPPED = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
 NAMES = ("fixed_speed", "varying_speed")
 TRACKING_TOLERANCE_MPS = 0.005  # the evaluation issue's bound between the two ticks
@@ -34,6 +37,7 @@ def _scores(scenario, trajectory) -> dict:
     return suite.summarize(scenario, trajectory)
 
 
+@pytest.mark.slow
 def test_the_numba_and_jax_ticks_score_the_shipped_policy_alike(runs):
     chosen, trajectories = runs
     for i, scenario in enumerate(chosen):

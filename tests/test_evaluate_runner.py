@@ -31,6 +31,7 @@ def untrained(tmp_path_factory):
     return run_dir, theta, config
 
 
+@pytest.mark.slow
 def test_builtin_suite_on_an_untrained_policy(untrained, tmp_path, capsys):
     run_dir, _, _ = untrained
     out = tmp_path / "eval"
@@ -111,6 +112,7 @@ def test_model_xml_runs_on_the_reference_mjcf(untrained, tmp_path, reference_mod
     assert entry["survived_s"] > 0.2
 
 
+@pytest.mark.slow
 def test_the_python_api_returns_the_report_without_files(untrained, tmp_path, monkeypatch):
     """`suite.evaluate`: the numba kernel's batches by default, a report dict, no files; the JAX tick on request."""
     _, theta, config = untrained

@@ -104,6 +104,7 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("touchdown_swap, step_end_posture, lateral_derivative, leak",
                          [(False, "measured", "mid_step", 0.0), (True, "measured", "mid_step", 0.0),
                           (False, "nominal", "mid_step", 0.0), (False, "nominal", "step_means", 0.2)])
@@ -136,6 +137,7 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
             cases += 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation, leak",
                          [("measured", "mid_step", False, 0.0), ("nominal", "mid_step", False, 0.0),
                           ("nominal", "step_means", False, 0.0), ("nominal", "step_means", True, 0.2)])
@@ -165,6 +167,7 @@ def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_
     assert state_np.controller_state().step_count == 2
 
 
+@pytest.mark.slow
 def test_tick_returns_numpy_and_python_numbers_only():
     """No JAX array comes out of (or is needed by) the export's tick: 500 ticks from an all-zero policy."""
     config = config_lib.Config()

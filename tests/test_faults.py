@@ -7,6 +7,8 @@ and is removed when that generation is saved again, and the run ends with the pa
 
 from __future__ import annotations
 
+import pytest
+
 import errno
 import json
 import os
@@ -71,6 +73,7 @@ def _kill_when(process: subprocess.Popen, mode: str, run_dir, rng: random.Random
     process.wait()
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_loses_nothing(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
@@ -115,6 +118,7 @@ def test_sigkill_at_random_moments_loses_nothing(tmp_path):
     assert checkpoint.params_sha256(mean) == checkpoint.params_sha256(reference)  # bit for bit
 
 
+@pytest.mark.slow
 def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capsys):
     """ENOSPC injected where orbax commits the written temporary directory: one line, exit 1, the previous
     checkpoint intact and used by --resume."""

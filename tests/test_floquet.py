@@ -177,6 +177,7 @@ def test_the_stride_map_fit_recovers_a_known_linear_map():
 FIT_SPREAD = 0.07
 
 
+@pytest.mark.slow
 def test_the_shipped_gaits_full_state_multiplier_agrees_with_the_stride_map_measured_from_pushes():
     """Issue 25 on the shipped policy at 0.5 m/s: the full-state finite-difference map (chart on the constraint
     manifold, fixed point within tolerance) and the stride map fitted to 8 small pushes (10-20 N, 0.1 s) give

@@ -73,6 +73,7 @@ def scenario_objects(draw) -> dict:
     return data
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario_objects())
 def test_scenario_files_are_accepted_or_refused_in_one_line(data):
@@ -95,6 +96,7 @@ def test_scenario_files_are_accepted_or_refused_in_one_line(data):
         ACCEPTED.append(scenario)
 
 
+@pytest.mark.slow
 def test_accepted_scenarios_run_without_nan():
     """The accepted scenarios of the fuzz test above (and two of our own), cut to 0.1 s: one numba batch per
     physics step, an untrained policy; every sample finite."""

@@ -46,6 +46,7 @@ def _train(run_dir: pathlib.Path, gate_fn, *overrides: str) -> Trainer:
     return trainer
 
 
+@pytest.mark.slow
 def test_a_killed_gate_is_recorded_as_failed_and_the_next_is_gated(tmp_path, capsys):
     run_dir = tmp_path / "run"
     trainer = _train(run_dir, kill_itself_at_generation_1, "train.num_generations=3")

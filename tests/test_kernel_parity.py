@@ -95,6 +95,7 @@ def test_the_kernel_reads_the_shared_constants_from_hzd():
     assert frames.MIN_COS_PITCH is jframes.MIN_COS_PITCH
 
 
+@pytest.mark.slow
 def test_the_packed_rows_hold_the_jax_structs_fields(setup):
     """Every float and int field is a field of ControllerState or Carry, with its size; pack_carry puts each value
     in its columns."""
@@ -281,6 +282,7 @@ def test_termination(setup):
     assert outcomes == {True, False}
 
 
+@pytest.mark.slow
 def test_reward_terms(setup):
     config, _, _, _, spec = setup
     rng = np.random.default_rng(11)
@@ -319,6 +321,7 @@ def _controller_state(config, rng, stance):
     return jax_state, row, ist
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stance", [jsymmetry.LEFT, jsymmetry.RIGHT])
 def test_controller_pieces(setup, stance):
     """observation (with input noise, mirrored in left stance), phase, swap_due, mid-step capture and the Bezier

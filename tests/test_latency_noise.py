@@ -50,6 +50,7 @@ def test_which_backends_take_latency_and_noise():
         config_lib.load_config("smoke", [*LATENCY, "train.native_tick=jax"])
 
 
+@pytest.mark.slow
 def test_the_draws_come_from_the_episode_key_and_leave_the_others():
     plain = config_lib.load_config("smoke").env
     drawn = config_lib.load_config("smoke", ["env.randomize.latency_s=[0, 0.004]",
@@ -92,6 +93,7 @@ def test_the_noise_is_standard_and_independent():
     assert abs(np.corrcoef(z, other)[0, 1]) < 0.01
 
 
+@pytest.mark.slow
 def test_the_latency_twins_agree():
     rng = np.random.default_rng(1)
     servo_ids = np.arange(30, dtype=np.int64).reshape(3, 10)
@@ -150,6 +152,7 @@ def noisy():
     return config, reference, NativeBackend(config, 2, 1, model=reference.model, tick="numba")
 
 
+@pytest.mark.slow
 def test_a_noisy_tick_agrees_on_both_twins_and_differs_from_a_quiet_one(noisy):
     config, ref, numba_backend = noisy
     thetas = np.tile(_theta(config), (2, 1))
@@ -210,6 +213,7 @@ def _reference(backend: NativeBackend, thetas, episodes, num_ticks: int, delay: 
     return data.qpos.copy(), data.qvel.copy(), np.array(applied), np.array(computed), state
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [0, 1, LATENCY_STEPS])
 def test_the_compiled_rollout_applies_the_controls_late(delayed, delay):
     config, backend = delayed
@@ -243,6 +247,7 @@ def test_the_tick_by_tick_loops_refuse_latency(delayed):
         NativeBackend(config, 1, 1, model=backend.model, tick="numba", compiled=False)
 
 
+@pytest.mark.slow
 def test_mjx_applies_the_same_latency_and_noise_as_the_native_backend():
     """MJX (float32) against the native compiled rollouts (float64), with latency and noise: the pelvis paths
     agree over 0.2 s, closer than to the native rollouts without latency and noise."""

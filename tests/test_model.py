@@ -173,6 +173,7 @@ def test_export_xml_loads(tmp_path):
     assert model.nq == 35 and model.nu == 10 and model.nkey == 1
 
 
+@pytest.mark.slow
 def test_mjx_step_matches_native(feet_model):
     import jax
     from hzd_mjx.mjx_import import mjx

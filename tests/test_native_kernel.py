@@ -59,6 +59,7 @@ def _expected(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
     return native_kernel.pack_carry(jax.tree.map(np.asarray, carry))
 
 
+@pytest.mark.slow
 def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     name, config, ref, numba_backend, thetas = variant
     kernel = numba_backend.kernel
@@ -108,6 +109,7 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     assert falls >= 1 or name == "default", "no robot fell: termination was not compared"
 
 
+@pytest.mark.slow
 def test_rollouts_agree_with_the_jax_backend(variant):
     name, config, ref, numba_backend, thetas = variant
     keys = jax.random.split(jax.random.PRNGKey(11), NUM_ENVS)
@@ -123,6 +125,7 @@ def test_rollouts_agree_with_the_jax_backend(variant):
     assert got.length_steps.max() > 100 * config.env.substeps  # ...and some walked a while
 
 
+@pytest.mark.slow
 def test_compiled_rollouts_equal_the_tick_by_tick_loop_bit_for_bit(variant):
     """The compiled rollout (each simulation's episode on one thread, MuJoCo stepped from numba) against the
     numba tick run tick by tick with `Batch.step`: the same results and the same final states, to the bit."""
@@ -201,6 +204,7 @@ def test_the_compiled_physics_steps_as_the_batch_does():
     assert np.abs(backend.qpos - qpos).max() > 1e-3  # it moved
 
 
+@pytest.mark.slow
 def test_nan_in_the_compiled_rollout_is_a_fall_with_the_worst_return():
     config = _config("default")
     backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
@@ -231,6 +235,7 @@ def test_nan_in_the_compiled_rollout_is_a_fall_with_the_worst_return():
     assert not corrupted.diverged[others].any() and not clean.diverged.any()
 
 
+@pytest.mark.slow
 def test_without_mujocos_library_the_numba_tick_runs_tick_by_tick(monkeypatch):
     config = _config("default")
     monkeypatch.setattr(native_kernel, "mujoco_functions", lambda: None)
@@ -264,6 +269,7 @@ def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
     assert not corrupted.diverged[others].any()
 
 
+@pytest.mark.slow
 def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
     config = config_lib.Config()  # the package defaults
     backend = NativeBackend(config, 2, 1, tick="numba")

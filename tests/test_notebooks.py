@@ -150,6 +150,7 @@ def policy_checkpoint(tmp_path_factory) -> tuple[pathlib.Path, bool]:
     return run_dir, False
 
 
+@pytest.mark.slow
 def test_quickstart_runs(kernel_dir, fast, tmp_path, monkeypatch):
     out = tmp_path / "out"
     monkeypatch.setenv("HZD_NOTEBOOK_OUT", str(out))
@@ -167,6 +168,7 @@ def test_quickstart_runs(kernel_dir, fast, tmp_path, monkeypatch):
         assert "no frame rendered" in text_of(frame)
 
 
+@pytest.mark.slow
 def test_trained_policy_runs(kernel_dir, fast, tmp_path, monkeypatch, policy_checkpoint):
     checkpoint, shipped = policy_checkpoint
     out = tmp_path / "out"

@@ -10,6 +10,9 @@ import pathlib
 
 import pytest
 
+# Every test here shares one module fixture that trains the peers' ES for minutes.
+pytestmark = pytest.mark.slow
+
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 GENERATIONS = 3
 POPULATION = 4
@@ -45,6 +48,7 @@ def _row(rows: list[dict], peer: str) -> dict:
     return row
 
 
+@pytest.mark.slow
 def test_the_json_holds_the_rows_returned(run):
     rows, written = run
     assert written == rows

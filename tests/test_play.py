@@ -50,6 +50,7 @@ def policy():
     return theta, suite.eval_config(config_lib.from_dict(config_dict))
 
 
+@pytest.mark.slow
 def test_no_keys_gives_evaluations_trajectory(policy):
     from hzd_mjx.evaluate import runner
     from hzd_mjx.play import session
@@ -64,6 +65,7 @@ def test_no_keys_gives_evaluations_trajectory(policy):
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
 
 
+@pytest.mark.slow
 def test_reset_key_and_falls_restart_the_robot(policy):
     from hzd_mjx.play import session
 

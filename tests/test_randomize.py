@@ -174,6 +174,7 @@ def randomized_backend() -> NativeBackend:
     return NativeBackend(config, 4, tick="numba")
 
 
+@pytest.mark.slow
 def test_the_pool_follows_the_episode_keys_and_reaches_the_simulations(randomized_backend):
     backend = randomized_backend
     assert len(backend.pool) == 3 and backend.sims is not None
@@ -210,6 +211,7 @@ def test_the_pool_changes_the_rollouts(randomized_backend):
     backend.use_models(None)
 
 
+@pytest.mark.slow
 def test_without_randomization_every_simulation_steps_the_nominal_model(randomized_backend):
     config = config_lib.load_config("smoke", ["env.episode_steps=20"])
     backend = NativeBackend(config, 2, tick="numba")
@@ -218,6 +220,7 @@ def test_without_randomization_every_simulation_steps_the_nominal_model(randomiz
     assert all(int(a) == backend.model._address for a in backend.sims.pointers[:, native_kernel.P_MODEL])
 
 
+@pytest.mark.slow
 def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
     """MJX (float32; the pool as batched mjx.Model leaves) against the native compiled rollouts (float64) on the
     same keys: the same pool and slots, and pelvis paths that agree over 0.2 s, closer than to the native

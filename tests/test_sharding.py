@@ -82,6 +82,7 @@ def test_population_must_divide_over_devices_and_processes():
     np.testing.assert_array_equal(share[:, 0], [4.0, 5.0])
 
 
+@pytest.mark.slow
 def test_two_local_devices_match_one(tmp_path):
     (result,) = run_workers([["devices", str(tmp_path)]], device_count=2)
     report = json.loads(result.stdout.strip().splitlines()[-1])
@@ -91,6 +92,7 @@ def test_two_local_devices_match_one(tmp_path):
         np.testing.assert_allclose(np.load(tmp_path / f"{name}.npy"), reference, rtol=1e-5, atol=1e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_two_processes_match_one(tmp_path):
     port = free_port()
     run_workers([["process", str(i), str(port), str(tmp_path)] for i in range(2)], device_count=2)

@@ -4,6 +4,8 @@ with its per-step vx error under the target of its TRAINING.md. Its other figure
 
 from __future__ import annotations
 
+import pytest
+
 import pathlib
 
 import numpy as np
@@ -57,6 +59,7 @@ def _fixed_speed_on_models(path, indices):
     return [suite.summarize(scenario, traj) for traj in trajectories]
 
 
+@pytest.mark.slow
 def test_the_robust_policy_walks_where_its_base_policy_falls_and_still_tracks_on_the_nominal_model():
     robust = _fixed_speed_on_models(ROBUST, HARD_MODELS)
     assert all(not entry["fell"] and entry["survived_s"] == 20.0 for entry in robust), robust

@@ -69,6 +69,7 @@ def test_step_terms_score_the_last_steps_mean_error():
                                                 config_lib.RewardConfig.STEP_TERMS))) == pytest.approx([0.0, 0.3])
 
 
+@pytest.mark.slow
 def test_task_tick_adds_the_step_terms_to_the_reward():
     """Only step_vx weighted: each tick's reward is exactly exp(-scale * avg_error_x^2) of the controller state
     the tick returns, and the carry's term sums have the paper's 8 terms then the 2 step terms."""
@@ -151,6 +152,7 @@ def test_command_and_push_schedules():
     np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.12), [0, 5, 0])
 
 
+@pytest.mark.slow
 def test_sampled_episodes_respect_ranges_and_keys():
     cfg = config_lib.EnvConfig(command_resample_s=2.0, episode_steps=10000, push_probability=1.0)
     keys = jax.random.split(jax.random.PRNGKey(3), 64)
@@ -164,6 +166,7 @@ def test_sampled_episodes_respect_ranges_and_keys():
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
 
 
+@pytest.mark.slow
 def test_commands_at_zero_and_at_the_ranges_ends_with_their_probabilities():
     """env.command_zero_probability / command_edge_probability: each component is 0 or an end of its range that
     often, a uniform draw otherwise (the same one as without them), and nothing else in the episode changes."""
@@ -195,6 +198,7 @@ def test_commands_at_zero_and_at_the_ranges_ends_with_their_probabilities():
     assert evaluated.env.command_zero_probability == evaluated.env.command_edge_probability == 0.0
 
 
+@pytest.mark.slow
 def test_command_changes_move_by_up_to_the_jitter_and_nothing_else_does():
     """env.command_time_jitter_s: the first command starts at 0, each later change within +-jitter of its grid
     time k * command_resample_s, spread over the whole interval (so over every phase of the 0.35-s step

@@ -29,6 +29,7 @@ def _sha(run_dir) -> str:
     return checkpoint.params_sha256(mean)
 
 
+@pytest.mark.slow
 def test_smoke_preset_from_the_cli(tmp_path):
     run_dir = tmp_path / "smoke"
     completed = _run_cli("--config", "configs/smoke.yaml", "--run-dir", str(run_dir))
@@ -47,6 +48,7 @@ def test_smoke_preset_from_the_cli(tmp_path):
     assert saved.es.population_size == 16
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(tmp_path):
     straight = tmp_path / "straight"
     main(["--config", "smoke", "--run-dir", str(straight), *TINY, "train.num_generations=4"])
@@ -60,6 +62,7 @@ def test_resume_continues_exactly(tmp_path):
     assert generations == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_resume_with_a_new_sigma_or_learning_rate_restarts_that_schedule(tmp_path, capsys):
     run_dir = tmp_path / "run"
     assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=2"]) == 0
@@ -77,6 +80,7 @@ def test_resume_with_a_new_sigma_or_learning_rate_restarts_that_schedule(tmp_pat
     assert round(read_metrics(run_dir)[-1]["sigma"], 6) == 0.01
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill(tmp_path):
     straight = tmp_path / "straight"
     assert main(["--config", "smoke", "--run-dir", str(straight), *TINY, "train.num_generations=6"]) == 0
@@ -101,6 +105,7 @@ def test_resume_after_sigkill(tmp_path):
     assert _sha(killed) == _sha(reference)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("override, key", [
     ("es.sigma=0", "es.sigma"),
     ("es.population_size=7", "es.population_size"),
@@ -126,12 +131,14 @@ def test_population_must_divide_over_processes():
         distributed.check_divisible(6, 1, 4)
 
 
+@pytest.mark.slow
 def test_refuses_to_overwrite_a_run(tmp_path):
     run_dir = tmp_path / "run"
     assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 0
     assert main(["--config", "smoke", "--run-dir", str(run_dir), *TINY, "train.num_generations=1"]) == 2
 
 
+@pytest.mark.slow
 def test_mjx_backend_trains_with_one_fused_program_per_generation(tmp_path):
     config = config_lib.load_config("smoke", ["train.backend=mjx", "env.episode_steps=100", "es.population_size=4",
                                               "train.num_generations=2"])
@@ -147,6 +154,7 @@ def test_mjx_backend_trains_with_one_fused_program_per_generation(tmp_path):
     assert not np.allclose(mean, np.asarray(trainer.policy.init(key_init)))  # the mean moved
 
 
+@pytest.mark.slow
 def test_training_curve_cli(tmp_path, capsys):
     from hzd_mjx import curve
 

@@ -17,6 +17,7 @@ identical update. The host only wraps whole generations: progress, logging, chec
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 import signal
@@ -37,10 +38,6 @@ from hzd_mjx.es import distributed
 from hzd_mjx.hzd.policy import make_policy
 from hzd_mjx.rundir import CONFIG_FILE, METRICS_FILE
 from hzd_mjx.task import core
-
-# Settings the backend is built from: a stage that changes any of them gets a new backend.
-_BACKEND_SECTIONS = ("env", "reward", "controller", "policy")
-_BACKEND_SETTINGS = ("es.population_size", "es.episodes_per_member", "train.num_threads", "train.native_tick")
 
 
 def episode_keys(keys: jax.Array, episodes: int) -> jax.Array:
@@ -66,14 +63,123 @@ def _summarise(result, episodes: int) -> tuple[jax.Array, dict]:
     return es.fitness_from_returns(returns), aux
 
 
+def generation_record(metrics: dict, config: Config, wall_s: float, compile_s: float) -> dict[str, Any]:
+    """One generation's metrics.jsonl record, as plain numbers: the strategy's scalars, the population's mean
+    and max return, mean episode length (physics steps and s), divergences, samples (physics steps of living
+    robots, all processes), wall_s (the generation alone), samples_per_s, compile_s and the mean reward terms.
+
+    metrics: the generation program's metrics, with the rollouts' aux under 'eval' (`_summarise`)."""
+    metrics = dict(metrics)
+    aux = jax.tree.map(np.asarray, metrics.pop("eval"))
+    samples = float(aux["length_steps"].sum()) * config.es.episodes_per_member * jax.process_count()
+    record: dict[str, Any] = {k: float(np.asarray(v)) for k, v in metrics.items()}
+    record.update(
+        generation=int(record["generation"]),
+        mean_return=float(aux["return"].mean()),
+        max_return=float(aux["return"].max()),
+        mean_length_steps=float(aux["length_steps"].mean()),
+        diverged=int(aux["diverged"].sum()),
+        samples=samples,
+        wall_s=wall_s,
+        samples_per_s=samples / wall_s,
+        compile_s=compile_s,
+    )
+    for name, value in zip(core.TASK_TERMS, aux["terms"].mean(axis=0)):
+        record[f"reward/{name}"] = float(value)
+    record["mean_episode_s"] = curriculum.mean_episode_s(record, config)
+    return record
+
+
+def make_generation_fn(config: Config, backend_name: str, backend, strategy: es.OpenAIES) -> Callable:
+    """The generation program for `backend`: on MJX one fused jitted program (ask, rollouts, tell; split around
+    the fitness gather on several processes), on native jitted ask and tell around the host rollouts.
+    generation(key, state, params) -> (state, metrics with the rollouts' aux under 'eval')."""
+    episodes = config.es.episodes_per_member
+    if backend_name == "mjx":
+        rollout_fn = backend.rollout_fn
+
+        def evaluate_fn(keys, population):
+            keys_all = episode_keys(keys, episodes)
+            population_all = jnp.tile(population, (episodes, 1))
+            return _summarise(rollout_fn(population_all, keys_all), episodes)
+
+        if jax.process_count() == 1:
+            return es.make_generation_fn(strategy, evaluate_fn, mesh=distributed.make_mesh())
+        return es.make_split_generation_fn(strategy, evaluate_fn, jit_evaluate=True)
+
+    def host_evaluate(keys, population):
+        keys_all = episode_keys(jnp.asarray(keys), episodes)
+        population_all = np.tile(population, (episodes, 1))
+        result = backend.evaluate(population_all, keys_all)
+        fitness, aux = _summarise(jax.tree.map(np.asarray, result), episodes)
+        return np.asarray(fitness), jax.tree.map(np.asarray, aux)
+
+    return es.make_split_generation_fn(strategy, host_evaluate, jit_evaluate=False)
+
+
+def initial_mean(config: Config, policy, key: jax.Array, say: Callable[[str], None]) -> jax.Array:
+    """The ES mean a run starts from: a fresh initialisation from key, or train.init_params' checkpoint mean."""
+    path = config.train.init_params
+    if not path:
+        return policy.init(key)
+    mean, _, metadata = checkpoint_lib.load_params(path)
+    if mean.shape != (policy.num_params,):
+        raise config_lib.ConfigError(f"config: train.init_params: {path} holds {mean.shape[0]} parameters, "
+                                     f"the policy has {policy.num_params}")
+    say(f"warm start from {path} (generation {metadata['generation']})")
+    return jnp.asarray(mean)
+
+
+def restart_schedules(es_state: es.ESState, initial: es.ESState, wanted: config_lib.ESConfig, saved: dict,
+                      force: set[str] | frozenset[str] = frozenset(), source: str = "in the checkpoint's config",
+                      say: Callable[[str], None] = print) -> es.ESState:
+    """A resumed run carries its sigma and learning rate in the ES state (they decay with it). Where `wanted`
+    (the config now) sets es.sigma or es.learning_rate to other than `saved` (the es section the state was
+    trained under: an override), or a new stage sets them (`force`), that schedule restarts where a fresh run
+    starts it (`initial`, the state `strategy.init` made from this config), and a line says so; otherwise it
+    continues where it stood."""
+    changes = {}
+    for name in ("sigma", "learning_rate"):
+        value = float(getattr(wanted, name))
+        if name in force or (name in saved and not np.isclose(float(saved[name]), value, rtol=1e-6, atol=0.0)):
+            changes[name] = getattr(initial, name)
+            was = f"{float(saved[name]):g} {source}" if name in saved else source
+            say(f"es.{name}: {was}, now {value:g}: the schedule "
+                f"restarts at {value:g} (the state had {float(getattr(es_state, name)):g})")
+    return es_state.replace(**changes)
+
+
+def progress_fields(record: dict, stages, progress: curriculum.StageProgress,
+                    runner: gates_lib.GateRunner | None) -> dict[str, str]:
+    """The progress line's fields: generation, mean and best return, mean episode (s), samples/s, the stage
+    and what ends it, the last gate's result and the best gate so far."""
+    postfix = dict(gen=str(record["generation"]), mean=f"{record['mean_return']:.1f}", best=f"{record['best_fitness']:.1f}",
+                   len=f"{record['mean_episode_s']:.2f}s", sps=f"{record['samples_per_s']:.0f}")
+    if stages:
+        stage = stages[progress.index]
+        postfix["stage"] = f"{progress.index + 1}/{len(stages)} {stage.name} {curriculum.condition(stage, progress)}"
+    if runner is not None:
+        postfix["gate"] = runner.status()
+        if runner.best is not None:
+            postfix["gate_best"] = f"{runner.best['num_pass']}/{runner.best['num_total']} (gen {runner.best['generation']})"
+    return postfix
+
+
 class Trainer:
     """One training run in one run directory."""
 
     def __init__(self, config: Config, run_dir: str | pathlib.Path, resume: bool = False,
-                 log_fn: Callable[[dict], None] | None = None, gate_runner: gates_lib.GateRunner | None = None):
-        """config: the run's base config (its train.stages, if any, are applied stage by stage; `self.config`
-        is the current stage's). gate_runner: runs the gates when train.gate_every > 0 (default: a
-        `gates.GateRunner` of run_dir)."""
+                 log_fn: Callable[[dict], None] | None = None, gate_runner: gates_lib.GateRunner | None = None,
+                 print_fn: Callable[[str], None] = functools.partial(print, flush=True)):
+        """Args:
+          config: the run's base config (its train.stages, if any, are applied stage by stage; `self.config`
+            is the current stage's).
+          run_dir: the run directory (`train.check_run_dir` has checked it is this run's).
+          resume: continue from run_dir's newest intact checkpoint.
+          log_fn: called with every generation's metrics record (and `gate`, the gate status), or None.
+          gate_runner: runs the gates when train.gate_every > 0 (default: a `gates.GateRunner` of run_dir).
+          print_fn: every text line the run prints (stages, resumes, gates, stops) goes through it.
+        """
         self.base_config = config
         self.stages = config.train.stages
         self.run_dir = pathlib.Path(run_dir)
@@ -81,6 +187,7 @@ class Trainer:
         self.is_writer = jax.process_index() == 0
         self.log_fn = log_fn
         self.gate_runner = gate_runner
+        self.say = print_fn
         self.config: Config | None = None
         self.backend = None
         self.generation_fn = None
@@ -89,12 +196,12 @@ class Trainer:
 
         key = jax.random.PRNGKey(config.train.seed)
         key_init, self.key = jax.random.split(key)
-        mean = self._initial_mean(key_init)
+        mean = initial_mean(self.config, self.policy, key_init, self.say)
         self.state = {"es": self.strategy.init(mean, self.es_params), "key": self.key}
         if resume:
             self.state, saved_config, metadata = self.manager.restore_latest(template=self.state, num_params=self.policy.num_params)
             self.key = self.state["key"]
-            print(f"resumed from generation {metadata['generation']} in {self.run_dir}")
+            self.say(f"resumed from generation {metadata['generation']} in {self.run_dir}")
             self.progress = curriculum.from_metadata(metadata)
             if self.progress.index >= max(len(self.stages), 1):
                 raise config_lib.ConfigError(f"config: --resume: the checkpoint is in stage {self.progress.index + 1}, "
@@ -102,12 +209,12 @@ class Trainer:
             if self.progress.index:
                 self._configure(self.stage_config(self.progress.index))
             initial = self.strategy.init(self.state["es"].mean, self.es_params)  # the schedules as this config starts them
-            restarted = self._restart_schedules(self.state["es"], initial, saved_config.get("es", {}))
+            restarted = restart_schedules(self.state["es"], initial, self.config.es, saved_config.get("es", {}), say=self.say)
             self.state = {**self.state, "es": restarted}
             if self.generation < config.train.num_generations:
                 self._advance(self.generation)  # a stage that ended at the checkpoint moves on, as it did there
         if self.stages and not resume:
-            print(curriculum.describe(self.stages, self.progress, 1))
+            self.say(curriculum.describe(self.stages, self.progress, 1))
         self._stop_requested = False
         self.stop_reason: str | None = None
 
@@ -140,7 +247,7 @@ class Trainer:
             self.backend = make_backend(self.config, self.backend_name, num_envs=local_members * self.config.es.episodes_per_member)
         if self.generation_fn is not None:
             return 0.0
-        self.generation_fn = self._make_generation_fn()
+        self.generation_fn = make_generation_fn(self.config, self.backend_name, self.backend, self.strategy)
         if not hasattr(self.generation_fn, "lower"):
             return 0.0
         start = time.perf_counter()
@@ -156,66 +263,14 @@ class Trainer:
             previous, previous_stage = self.config, self.stage
             self.progress = progress
             self._configure(self.stage_config(progress.index))
-            print(curriculum.describe(self.stages, progress, generation + 1, reason), flush=True)
+            self.say(curriculum.describe(self.stages, progress, generation + 1, reason))
             initial = self.strategy.init(self.state["es"].mean, self.es_params)
             force = {key.split(".", 1)[1] for key in self.stage.override_keys if key in ("es.sigma", "es.learning_rate")}
-            restarted = self._restart_schedules(self.state["es"], initial, config_lib.to_dict(previous)["es"], force,
-                                                source=f"in stage {previous_stage.name!r}")
+            restarted = restart_schedules(self.state["es"], initial, self.config.es, config_lib.to_dict(previous)["es"], force,
+                                          source=f"in stage {previous_stage.name!r}", say=self.say)
             self.state = {**self.state, "es": restarted}
 
-    def _restart_schedules(self, es_state, initial, saved: dict, force: set[str] | frozenset[str] = frozenset(),
-                           source: str = "in the checkpoint's config"):
-        """A resumed run carries its sigma and learning rate in the ES state (they decay with it). Where the
-        config now sets es.sigma or es.learning_rate to other than the checkpoint was trained under (an
-        override), or a new stage sets them (`force`), that schedule restarts where a fresh run starts it
-        (`initial`, the state `strategy.init` made from this config); otherwise it continues where it stood."""
-        changes = {}
-        for name in ("sigma", "learning_rate"):
-            wanted = float(getattr(self.config.es, name))
-            if name in force or (name in saved and not np.isclose(float(saved[name]), wanted, rtol=1e-6, atol=0.0)):
-                changes[name] = getattr(initial, name)
-                was = f"{float(saved[name]):g} {source}" if name in saved else source
-                print(f"es.{name}: {was}, now {wanted:g}: the schedule "
-                      f"restarts at {wanted:g} (the state had {float(getattr(es_state, name)):g})")
-        return es_state.replace(**changes)
-
     # -----------------------------------------------------------------------------------------
-    def _initial_mean(self, key: jax.Array) -> jax.Array:
-        path = self.config.train.init_params
-        if not path:
-            return self.policy.init(key)
-        mean, _, metadata = checkpoint_lib.load_params(path)
-        if mean.shape != (self.policy.num_params,):
-            raise config_lib.ConfigError(f"config: train.init_params: {path} holds {mean.shape[0]} parameters, "
-                                         f"the policy has {self.policy.num_params}")
-        print(f"warm start from {path} (generation {metadata['generation']})")
-        return jnp.asarray(mean)
-
-    def _make_generation_fn(self) -> Callable:
-        episodes = self.config.es.episodes_per_member
-        if self.backend_name == "mjx":
-            rollout_fn = self.backend.rollout_fn
-
-            def evaluate_fn(keys, population):
-                keys_all = episode_keys(keys, episodes)
-                population_all = jnp.tile(population, (episodes, 1))
-                return _summarise(rollout_fn(population_all, keys_all), episodes)
-
-            if jax.process_count() == 1:
-                return es.make_generation_fn(self.strategy, evaluate_fn, mesh=distributed.make_mesh())
-            return es.make_split_generation_fn(self.strategy, evaluate_fn, jit_evaluate=True)
-
-        backend = self.backend
-
-        def host_evaluate(keys, population):
-            keys_all = episode_keys(jnp.asarray(keys), episodes)
-            population_all = np.tile(population, (episodes, 1))
-            result = backend.evaluate(population_all, keys_all)
-            fitness, aux = _summarise(jax.tree.map(np.asarray, result), episodes)
-            return np.asarray(fitness), jax.tree.map(np.asarray, aux)
-
-        return es.make_split_generation_fn(self.strategy, host_evaluate, jit_evaluate=False)
-
     @property
     def generation(self) -> int:
         return int(self.state["es"].generation)
@@ -234,24 +289,7 @@ class Trainer:
         es_state, metrics = self.generation_fn(key, self.state["es"], self.es_params)
         jax.block_until_ready(es_state.mean)
         self.state = {"es": es_state, "key": self.key}
-        wall_s = time.perf_counter() - start
-        aux = jax.tree.map(np.asarray, metrics.pop("eval"))
-        samples = float(aux["length_steps"].sum()) * self.config.es.episodes_per_member * jax.process_count()
-        record: dict[str, Any] = {k: float(np.asarray(v)) for k, v in metrics.items()}
-        record.update(
-            generation=int(record["generation"]),
-            mean_return=float(aux["return"].mean()),
-            max_return=float(aux["return"].max()),
-            mean_length_steps=float(aux["length_steps"].mean()),
-            diverged=int(aux["diverged"].sum()),
-            samples=samples,
-            wall_s=wall_s,
-            samples_per_s=samples / wall_s,
-            compile_s=compile_s,
-        )
-        for name, value in zip(core.TASK_TERMS, aux["terms"].mean(axis=0)):
-            record[f"reward/{name}"] = float(value)
-        record["mean_episode_s"] = curriculum.mean_episode_s(record, self.config)
+        record = generation_record(metrics, self.config, time.perf_counter() - start, compile_s)
         if self.stages:
             record.update(stage_index=self.progress.index, stage_name=self.stage.name)
             self.progress = curriculum.record_generation(self.stage, self.progress, record["mean_episode_s"])
@@ -271,102 +309,146 @@ class Trainer:
         if self._stop_requested:
             raise KeyboardInterrupt
         self._stop_requested = True
-        print("\nstop requested: finishing this generation, then saving a checkpoint (again to abort)")
+        self.say("\nstop requested: finishing this generation, then saving a checkpoint (again to abort)")
 
     def run(self, progress: bool = True) -> list[dict]:
         """Trains to config.train.num_generations through the stages, checkpointing every N, at gates, on
-        SIGINT/SIGTERM and at the end; with train.stop_when: paper_suite it ends at the first gate that passes."""
+        SIGINT/SIGTERM and at the end; with train.stop_when: paper_suite it ends at the first gate that passes.
+
+        Each generation: ask, evaluate, tell (`step`), record, checkpoint, gate; then the next stage if this one
+        is over."""
         cfg = self.base_config.train
-        records: list[dict] = []
         if self.is_writer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             config_lib.save_config(self.base_config, self.run_dir / CONFIG_FILE)
-        writer = _MetricsWriter(self.run_dir) if self.is_writer else None
-        runner = None
-        gating = any(self.stage_config(i).train.gate_every > 0 for i in range(max(len(self.stages), 1)))
-        if self.is_writer and gating:
-            runner = (self.gate_runner if self.gate_runner is not None
-                      else gates_lib.GateRunner(self.run_dir, timeout_s=cfg.gate_timeout_s))
-        previous = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         # An ETA only where the run's length is known: a run that stops at a passing gate has none.
-        total = cfg.num_generations if cfg.stop_when == "never" else None
-        bar = _progress(total, self.generation, enabled=progress and self.is_writer)
+        output = _RunOutput(self.run_dir, self.log_fn, self.say, total=cfg.num_generations if cfg.stop_when == "never" else None,
+                            initial=self.generation, writer=self.is_writer, bar=progress and self.is_writer)
+        gating = _Gating.make(self, output) if self.is_writer else None
+        previous = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        records: list[dict] = []
         finished_cleanly = False
         try:
-            while self.generation < cfg.num_generations and not self._stop_requested and self.stop_reason is None:
+            while self.generation < cfg.num_generations and not self._stop_requested and not self._stopped(gating):
                 record = self.step()
                 records.append(record)
-                if writer is not None:
-                    writer.write(record)
-                generation = record["generation"]
-                gate_every = self.config.train.gate_every  # the current stage's
-                gate_due = runner is not None and gate_every > 0 and generation % gate_every == 0
-                path = None
-                if generation % self.config.train.checkpoint_every == 0 or self._stop_requested or gate_due:
-                    path = self.save(record)
-                if gate_due and path is not None:
-                    self._gate_results(runner.submit(path, generation), writer)
-                elif runner is not None:
-                    self._gate_results(runner.poll(), writer)
-                if self.log_fn is not None:
-                    self.log_fn({**record, "gate": runner.status()} if runner is not None else record)
-                bar.update(1)
-                bar.set_postfix(**self._postfix(record, runner))
-                if self.generation < cfg.num_generations and not self._stop_requested and self.stop_reason is None:
+                output.write(record)
+                due = gating is not None and gating.due(record["generation"], self.config.train.gate_every)
+                path = self.save(record) if due or self._checkpoint_due(record["generation"]) else None
+                if gating is not None:
+                    gating.after_generation(path if due else None, record["generation"])
+                output.show(record, progress_fields(record, self.stages, self.progress, gating.runner if gating else None),
+                            gating.runner.status() if gating else None)
+                if self.generation < cfg.num_generations and not self._stop_requested and not self._stopped(gating):
                     self._advance(self.generation)
             path = self.save(records[-1] if records else None)
-            if runner is not None:
-                if self.stop_reason is None and not self._stop_requested and path is not None:
-                    self._gate_results(runner.submit(path, self.generation), writer)
-                # Interrupted (Ctrl-C, SIGTERM): the running gate is stopped, not waited for.
-                self._gate_results(runner.finish(wait=not self._stop_requested), writer)
-                line = gates_lib.describe_best(self.run_dir, runner)
-                if line:
-                    print(line)
+            if gating is not None:
+                gating.finish(path, self.generation, interrupted=self._stop_requested)
             finished_cleanly = True
         finally:
-            bar.close()
-            if runner is not None and not finished_cleanly:
-                runner.finish(wait=False)
-            if writer is not None:
-                writer.close()
+            if gating is not None and not finished_cleanly:
+                gating.runner.finish(wait=False)
+            output.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         return records
 
-    def _postfix(self, record: dict, runner: gates_lib.GateRunner | None) -> dict[str, str]:
-        """The progress line's fields: generation, mean and best return, mean episode (s), samples/s, the stage
-        and what ends it, the last gate's result and the best gate so far."""
-        postfix = dict(gen=str(record["generation"]), mean=f"{record['mean_return']:.1f}", best=f"{record['best_fitness']:.1f}",
-                       len=f"{record['mean_episode_s']:.2f}s", sps=f"{record['samples_per_s']:.0f}")
-        if self.stages:
-            postfix["stage"] = (f"{self.progress.index + 1}/{len(self.stages)} {self.stage.name} "
-                                f"{curriculum.condition(self.stage, self.progress)}")
-        if runner is not None:
-            postfix["gate"] = runner.status()
-            if runner.best is not None:
-                postfix["gate_best"] = f"{runner.best['num_pass']}/{runner.best['num_total']} (gen {runner.best['generation']})"
-        return postfix
+    def _checkpoint_due(self, generation: int) -> bool:
+        return generation % self.config.train.checkpoint_every == 0 or self._stop_requested
 
-    def _gate_results(self, results: list[dict], writer: "_MetricsWriter | None") -> None:
-        """Prints each finished gate; with train.stop_when: paper_suite the first that passes ends the run."""
+    def _stopped(self, gating: "_Gating | None") -> bool:
+        """Whether a gate ended the run (train.stop_when); the reason is `stop_reason`."""
+        if gating is not None and gating.stop_reason is not None:
+            self.stop_reason = gating.stop_reason
+        return self.stop_reason is not None
+
+class _Gating:
+    """Gate orchestration for one run: when a gate is due, submitting checkpoints to the `gates.GateRunner`,
+    printing and recording its results, and the stop rule (train.stop_when: paper_suite)."""
+
+    def __init__(self, runner: gates_lib.GateRunner, output: "_RunOutput", stop_when: str):
+        self.runner = runner
+        self.output = output
+        self.stop_when = stop_when
+        self.stop_reason: str | None = None
+
+    @classmethod
+    def make(cls, trainer: Trainer, output: "_RunOutput") -> "_Gating | None":
+        """The run's gating, or None when no stage gates."""
+        stages = range(max(len(trainer.stages), 1))
+        if not any(trainer.stage_config(i).train.gate_every > 0 for i in stages):
+            return None
+        cfg = trainer.base_config.train
+        runner = trainer.gate_runner or gates_lib.GateRunner(trainer.run_dir, timeout_s=cfg.gate_timeout_s)
+        return cls(runner, output, cfg.stop_when)
+
+    def due(self, generation: int, gate_every: int) -> bool:
+        """Whether `generation` is gated under the current stage's train.gate_every."""
+        return gate_every > 0 and generation % gate_every == 0
+
+    def after_generation(self, path: pathlib.Path | None, generation: int) -> None:
+        """Submits the checkpoint at `path` (a gated generation), else collects the gates that finished."""
+        self._results(self.runner.submit(path, generation) if path is not None else self.runner.poll())
+
+    def finish(self, path: pathlib.Path | None, generation: int, interrupted: bool) -> None:
+        """At the end: gates the final checkpoint unless the run stopped early, then waits for the gates
+        (interrupted: the running gate is stopped instead), then prints how to evaluate best/."""
+        if self.stop_reason is None and not interrupted and path is not None:
+            self._results(self.runner.submit(path, generation))
+        self._results(self.runner.finish(wait=not interrupted))
+        line = gates_lib.describe_best(self.runner.run_dir, self.runner)
+        if line:
+            self.output.say(line)
+
+    def _results(self, results: list[dict]) -> None:
         for result in results:
             if "error" in result:
-                print(f"gate: generation {result['generation']}: failed to run ({result['error']}); training goes on", flush=True)
+                self.output.say(f"gate: generation {result['generation']}: failed to run ({result['error']}); training goes on")
                 continue
-            print(f"gate: generation {result['generation']}: {result['num_pass']}/{result['num_total']} pass"
-                  f"{' (best so far)' if result.get('best') else ''}, {result['wall_s']:.0f} s", flush=True)
-            if writer is not None:
-                writer.write_gate(result)
-            if result["passed"] and self.base_config.train.stop_when == "paper_suite" and self.stop_reason is None:
+            self.output.say(f"gate: generation {result['generation']}: {result['num_pass']}/{result['num_total']} pass"
+                            f"{' (best so far)' if result.get('best') else ''}, {result['wall_s']:.0f} s")
+            self.output.write_gate(result)
+            if result["passed"] and self.stop_when == "paper_suite" and self.stop_reason is None:
                 self.stop_reason = f"generation {result['generation']} passes the paper's gate suite"
-                print(f"stop: {self.stop_reason} (train.stop_when: paper_suite)", flush=True)
+                self.output.say(f"stop: {self.stop_reason} (train.stop_when: paper_suite)")
+
+
+class _RunOutput:
+    """What a run shows and records: metrics.jsonl and TensorBoard (the writing process only), the progress
+    bar or the per-generation log function, and text lines (`say`)."""
+
+    def __init__(self, run_dir: pathlib.Path, log_fn: Callable[[dict], None] | None, say: Callable[[str], None],
+                 total: int | None, initial: int, writer: bool, bar: bool):
+        self.metrics = _MetricsWriter(run_dir) if writer else None
+        self.log_fn = log_fn
+        self.say = say
+        self.bar = _progress(total, initial, enabled=bar)
+
+    def write(self, record: dict) -> None:
+        if self.metrics is not None:
+            self.metrics.write(record)
+
+    def write_gate(self, result: dict) -> None:
+        if self.metrics is not None:
+            self.metrics.write_gate(result)
+
+    def show(self, record: dict, postfix: dict[str, str], gate_status: str | None) -> None:
+        if self.log_fn is not None:
+            self.log_fn({**record, "gate": gate_status} if gate_status is not None else record)
+        self.bar.update(1)
+        self.bar.set_postfix(**postfix)
+
+    def close(self) -> None:
+        self.bar.close()
+        if self.metrics is not None:
+            self.metrics.close()
 
 
 def _backend_settings(config: Config) -> tuple:
-    data = config_lib.to_dict(config)
-    return (tuple(repr(data[section]) for section in _BACKEND_SECTIONS)
-            + tuple(repr(data[key.split(".")[0]][key.split(".")[1]]) for key in _BACKEND_SETTINGS))
+    """What a backend is built from, compared field by field (frozen dataclasses): a stage that changes any of
+    it gets a new backend and a new generation program."""
+    return (config.env, config.reward, config.controller, config.policy, config.es.population_size,
+            config.es.episodes_per_member, config.train.num_threads, config.train.native_tick)
 
 
 class _MetricsWriter:
