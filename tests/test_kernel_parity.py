@@ -359,17 +359,17 @@ def test_controller_pieces(setup, stance):
 
 
 def test_the_cache_stamp_covers_every_compiled_source():
-    """numba's cache of a kernel function is stamped with all the kernel's sources (kernel/_cache.py): an edit to
+    """numba's cache of a kernel function is stamped with all the kernel's sources (kernel/numba_cache.py): an edit to
     any one recompiles every function that may have inlined it."""
     from numba.core import caching
 
     from hzd_mjx.backends import native_kernel
-    from hzd_mjx.kernel import _cache
+    from hzd_mjx.kernel import numba_cache
 
-    assert all(cls in caching.CacheImpl._locator_classes for cls in _cache.LOCATORS)
-    stamped = {name for name, _ in _cache.source_stamp()}
+    assert all(cls in caching.CacheImpl._locator_classes for cls in numba_cache.LOCATORS)
+    stamped = {name for name, _ in numba_cache.source_stamp()}
     assert {"kernel/bezier.py", "kernel/core.py", "backends/native_kernel.py", "hzd/regulators.py"} <= stamped
     for function in (core.tick_one, bezier.curves, native_kernel._episode):
         locator = function._cache._impl._locator
-        assert type(locator) in _cache.LOCATORS, function
-        assert locator.get_source_stamp() == _cache.source_stamp()
+        assert type(locator) in numba_cache.LOCATORS, function
+        assert locator.get_source_stamp() == numba_cache.source_stamp()

@@ -44,7 +44,7 @@ from hzd_mjx.config_sections import (
     StageConfig,
     StageUntil,
     TrainConfig,
-    _check,
+    require,
 )
 
 
@@ -59,28 +59,28 @@ class Config:
 
     def check(self) -> None:
         """Every setting, and every stage's resolved config (`stage_config`); raises ConfigError."""
-        self._check_settings()
+        self.check_settings()
         for index in range(len(self.train.stages)):
             stage_config(self, index)
 
-    def _check_settings(self) -> None:
+    def check_settings(self) -> None:
         for field in dataclasses.fields(self):
             getattr(self, field.name).check(field.name)
         # The policy clips its inputs to these ranges: a command outside would look like the nearest one in range.
         for command, observed in (("command_vx_range", "vx_range_mps"), ("command_vy_range", "vy_range_mps")):
             low, high = getattr(self.env, command)
             observed_low, observed_high = getattr(self.policy, observed)
-            _check(observed_low <= low and high <= observed_high, f"env.{command}",
+            require(observed_low <= low and high <= observed_high, f"env.{command}",
                    f"{[low, high]} must lie inside policy.{observed} {[observed_low, observed_high]}, the policy's input range")
         if self.train.native_tick == "numba":  # kernel/policy.py keeps each layer's activations in 64 floats
-            _check(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
+            require(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
                    "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
         randomize = self.env.randomize
         if randomize.models_enabled and self.train.backend != "mjx":  # native: the numba tick's compiled rollouts
-            _check(self.train.native_tick == "numba", "train.native_tick",
+            require(self.train.native_tick == "numba", "train.native_tick",
                    "env.randomize needs train.native_tick=numba (the jax tick steps one model for the whole batch)")
         if randomize.latency_enabled and self.train.backend != "mjx":  # the physics steps split within a tick
-            _check(self.train.native_tick == "numba", "train.native_tick",
+            require(self.train.native_tick == "numba", "train.native_tick",
                    "env.randomize.latency_s needs train.native_tick=numba on the native backend (the jax tick steps "
                    "the batch a whole tick at a time)")
 
@@ -97,31 +97,31 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     """Converts a YAML value to the field's annotated type, or raises ConfigError naming the key."""
     origin = typing.get_origin(annotation)
     if annotation is bool:
-        _check(isinstance(value, bool), key, f"expected true/false, got {value!r}")
+        require(isinstance(value, bool), key, f"expected true/false, got {value!r}")
         return value
     if annotation is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
+        require(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
         return value
     if annotation is float:
         number = float(value) if isinstance(value, str) and _FLOAT.fullmatch(value) else value
-        _check(isinstance(number, (int, float)) and not isinstance(number, bool), key, f"expected a number, got {value!r}")
+        require(isinstance(number, (int, float)) and not isinstance(number, bool), key, f"expected a number, got {value!r}")
         try:
             number = float(number)
         except OverflowError:  # an integer beyond float's range
             number = math.inf
-        _check(math.isfinite(number), key, f"must be a finite number, got {value!r}")
+        require(math.isfinite(number), key, f"must be a finite number, got {value!r}")
         return number
     if annotation is str:
-        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        require(isinstance(value, str), key, f"expected a string, got {value!r}")
         return value
     if annotation is StageConfig:
         return _build_stage(value, key)
     if origin is tuple:
         args = typing.get_args(annotation)
-        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
+        require(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
-        _check(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
+        require(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
         return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(annotation) if a is not type(None)]
@@ -132,13 +132,13 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
 
 
 def _build(cls: type, data: Any, prefix: str) -> Any:
-    _check(isinstance(data, dict), prefix or "config", f"expected a mapping, got {data!r}")
+    require(isinstance(data, dict), prefix or "config", f"expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else str(name)
-        _check(name in fields, key, "unknown key")
+        require(name in fields, key, "unknown key")
         annotation = hints[name]
         if dataclasses.is_dataclass(annotation):
             kwargs[name] = _build(annotation, value, key)
@@ -163,7 +163,7 @@ def _freeze(value: Any, key: str) -> Any:
     """A stage override's YAML value, hashable: lists become tuples."""
     if isinstance(value, (list, tuple)):
         return tuple(_freeze(v, f"{key}[{i}]") for i, v in enumerate(value))
-    _check(not isinstance(value, dict), key, f"expected a value, got the mapping {value!r}")
+    require(not isinstance(value, dict), key, f"expected a value, got the mapping {value!r}")
     return value
 
 
@@ -172,22 +172,22 @@ _STAGE_KEYS = ("name", "until", "overrides")
 
 def _build_stage(data: Any, key: str) -> StageConfig:
     """One `train.stages` entry -> StageConfig; errors name the stage: "train.stages[1] 'long': until: ..."."""
-    _check(isinstance(data, dict), key, f"expected a mapping with {', '.join(_STAGE_KEYS)}, got {data!r}")
+    require(isinstance(data, dict), key, f"expected a mapping with {', '.join(_STAGE_KEYS)}, got {data!r}")
     name = data.get("name")
-    _check(isinstance(name, str) and bool(name), f"{key}: name", f"expected a non-empty string, got {name!r}")
+    require(isinstance(name, str) and bool(name), f"{key}: name", f"expected a non-empty string, got {name!r}")
     where = f"{key} {name!r}"
     unknown = [str(k) for k in data if k not in _STAGE_KEYS]
-    _check(not unknown, f"{where}: {unknown[0] if unknown else ''}", f"unknown key (a stage has {', '.join(_STAGE_KEYS)})")
+    require(not unknown, f"{where}: {unknown[0] if unknown else ''}", f"unknown key (a stage has {', '.join(_STAGE_KEYS)})")
     until = None
     if data.get("until") is not None:
         until = _build(StageUntil, data["until"], f"{where}: until")
         until.check(where)
     raw = data.get("overrides") or {}
-    _check(isinstance(raw, dict), f"{where}: overrides", f"expected a mapping of config keys to values, got {raw!r}")
+    require(isinstance(raw, dict), f"{where}: overrides", f"expected a mapping of config keys to values, got {raw!r}")
     overrides = []
     for name_, value in _flatten(raw).items():
-        _check(bool(_KEY.fullmatch(name_)), f"{where}: overrides: {name_}", "expected a dotted config key")
-        _check(name_ not in STAGE_FIXED_KEYS, f"{where}: overrides: {name_}", "fixed for the whole run, a stage cannot change it")
+        require(bool(_KEY.fullmatch(name_)), f"{where}: overrides: {name_}", "expected a dotted config key")
+        require(name_ not in STAGE_FIXED_KEYS, f"{where}: overrides: {name_}", "fixed for the whole run, a stage cannot change it")
         overrides.append((name_, _freeze(value, f"{where}: overrides: {name_}")))
     return StageConfig(name=name, until=until, overrides=tuple(overrides))
 
@@ -201,17 +201,17 @@ def stage_config(config: Config, index: int) -> Config:
     for key, value in stage.overrides:
         node, parts = data, key.split(".")
         for part in parts[:-1]:
-            _check(isinstance(node.get(part), dict), f"{where}: overrides: {key}", "unknown key")
+            require(isinstance(node.get(part), dict), f"{where}: overrides: {key}", "unknown key")
             node = node[part]
         node[parts[-1]] = value
     try:
         resolved = _build(Config, data, "")
-        resolved._check_settings()
+        resolved.check_settings()
     except ConfigError as error:
         raise ConfigError(f"config: {where}: overrides: {str(error).removeprefix('config: ')}") from None
     if stage.until is not None and stage.until.mean_episode_s:
         episode_s = resolved.env.episode_steps * resolved.env.physics_dt_s
-        _check(stage.until.mean_episode_s <= episode_s, f"{where}: until.mean_episode_s",
+        require(stage.until.mean_episode_s <= episode_s, f"{where}: until.mean_episode_s",
                f"{stage.until.mean_episode_s:g} s is longer than the stage's episodes "
                f"({episode_s:g} s: env.episode_steps * env.physics_dt_s)")
     return resolved
@@ -318,15 +318,15 @@ def read_preset(path: str | pathlib.Path, _seen: tuple[pathlib.Path, ...] = ()) 
     except (yaml.YAMLError, ValueError, RecursionError) as error:
         raise ConfigError(f"config: {resolved}: not valid YAML ({error.__class__.__name__})") from None
     data = loaded or {}
-    _check(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
+    require(isinstance(data, dict), str(resolved), "expected a mapping at the top level")
     if EXTENDS_KEY not in data:
         return data
     base = data.pop(EXTENDS_KEY)
-    _check(isinstance(base, str) and bool(base), f"{resolved}: {EXTENDS_KEY}", f"expected a preset name or a YAML path, got {base!r}")
+    require(isinstance(base, str) and bool(base), f"{resolved}: {EXTENDS_KEY}", f"expected a preset name or a YAML path, got {base!r}")
     sibling = resolved.parent / base
     base_path = resolve_preset(sibling if sibling.is_file() else base)
     chain = (*_seen, resolved.resolve())
-    _check(base_path.resolve() not in chain, f"{resolved}: {EXTENDS_KEY}",
+    require(base_path.resolve() not in chain, f"{resolved}: {EXTENDS_KEY}",
            f"{base!r} extends back to this file (a cycle: {' -> '.join(p.name for p in (*chain, base_path))})")
     return _merge(read_preset(base_path, chain), data)
 
@@ -357,7 +357,7 @@ def load_saved_config(path: str | pathlib.Path, overrides: typing.Sequence[str] 
     was written take their defaults."""
     path = pathlib.Path(path)
     data = read_preset(path)
-    _check(EXTENDS_KEY not in data, str(path), f"a run's saved config has no {EXTENDS_KEY!r}")
+    require(EXTENDS_KEY not in data, str(path), f"a run's saved config has no {EXTENDS_KEY!r}")
     complete = path.read_text(errors="replace").rstrip("\n").endswith(END_MARKER)
     missing = sorted(set(_flatten(to_dict(Config()))) - set(_flatten(data)) - KEYS_NEWER_THAN_MARKER)
     if missing and not complete:

@@ -20,13 +20,13 @@ class ConfigError(ValueError):
     """A configuration key or value is wrong; the message names the key."""
 
 
-def _check(condition: bool, key: str, message: str) -> None:
+def require(condition: bool, key: str, message: str) -> None:
     if not condition:
         raise ConfigError(f"config: {key}: {message}")
 
 
 def _check_range(value: Range, key: str) -> None:
-    _check(len(value) == 2 and value[0] <= value[1], key, f"expected [low, high] with low <= high, got {list(value)}")
+    require(len(value) == 2 and value[0] <= value[1], key, f"expected [low, high] with low <= high, got {list(value)}")
 
 
 MAX_LATENCY_TICKS = 2  # env.randomize.latency_s is at most this many control ticks (`task.latency`)
@@ -64,14 +64,14 @@ class RandomizeConfig:
         for name in (*self.SCALES, "payload_kg", "latency_s", "obs_noise_scale"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         for name in self.SCALES:
-            _check(getattr(self, name)[0] > 0, f"{prefix}.{name}", f"scales must be > 0, got low {getattr(self, name)[0]}")
-        _check(self.payload_kg[0] >= 0, f"{prefix}.payload_kg", f"must be >= 0 kg, got low {self.payload_kg[0]}")
-        _check(self.latency_s[0] >= 0, f"{prefix}.latency_s", f"must be >= 0 s, got low {self.latency_s[0]}")
-        _check(self.obs_noise_scale[0] >= 0, f"{prefix}.obs_noise_scale", f"must be >= 0, got low {self.obs_noise_scale[0]}")
+            require(getattr(self, name)[0] > 0, f"{prefix}.{name}", f"scales must be > 0, got low {getattr(self, name)[0]}")
+        require(self.payload_kg[0] >= 0, f"{prefix}.payload_kg", f"must be >= 0 kg, got low {self.payload_kg[0]}")
+        require(self.latency_s[0] >= 0, f"{prefix}.latency_s", f"must be >= 0 s, got low {self.latency_s[0]}")
+        require(self.obs_noise_scale[0] >= 0, f"{prefix}.obs_noise_scale", f"must be >= 0, got low {self.obs_noise_scale[0]}")
         if self.friction is not None:
             _check_range(self.friction, f"{prefix}.friction")
-            _check(self.friction[0] > 0, f"{prefix}.friction", f"must be > 0 (or null: the model's own), got low {self.friction[0]}")
-        _check(self.num_models >= 1, f"{prefix}.num_models", f"must be >= 1, got {self.num_models}")
+            require(self.friction[0] > 0, f"{prefix}.friction", f"must be > 0 (or null: the model's own), got low {self.friction[0]}")
+        require(self.num_models >= 1, f"{prefix}.num_models", f"must be >= 1, got {self.num_models}")
 
     @property
     def models_enabled(self) -> bool:
@@ -133,39 +133,39 @@ class EnvConfig:
     randomize: RandomizeConfig = RandomizeConfig()
 
     def check(self, prefix: str = "env") -> None:
-        _check(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
-        _check(self.physics_dt_s > 0, f"{prefix}.physics_dt_s", "must be > 0")
-        _check(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s",
+        require(self.model_variant in ("feet", "full"), f"{prefix}.model_variant", f"expected 'feet' or 'full', got {self.model_variant!r}")
+        require(self.physics_dt_s > 0, f"{prefix}.physics_dt_s", "must be > 0")
+        require(self.control_dt_s >= self.physics_dt_s, f"{prefix}.control_dt_s",
                f"must be >= {prefix}.physics_dt_s ({self.physics_dt_s:g})")
         ratio = self.control_dt_s / self.physics_dt_s
-        _check(math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s",
+        require(math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-6, f"{prefix}.control_dt_s",
                f"must be a whole multiple of {prefix}.physics_dt_s ({self.physics_dt_s:g})")
-        _check(self.episode_steps > 0, f"{prefix}.episode_steps", "must be > 0")
-        _check(self.episode_steps % self.substeps == 0, f"{prefix}.episode_steps",
+        require(self.episode_steps > 0, f"{prefix}.episode_steps", "must be > 0")
+        require(self.episode_steps % self.substeps == 0, f"{prefix}.episode_steps",
                f"must be a multiple of the {self.substeps} physics steps per control tick ({prefix}.control_dt_s / {prefix}.physics_dt_s)")
-        _check(self.solver_iterations >= 1, f"{prefix}.solver_iterations", "must be >= 1")
-        _check(self.ls_iterations >= 1, f"{prefix}.ls_iterations", "must be >= 1")
+        require(self.solver_iterations >= 1, f"{prefix}.solver_iterations", "must be >= 1")
+        require(self.ls_iterations >= 1, f"{prefix}.ls_iterations", "must be >= 1")
         for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
-        _check(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
+        require(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
         jitter = self.command_time_jitter_s
-        _check(jitter == 0 or 0 < jitter < self.command_resample_s / 2, f"{prefix}.command_time_jitter_s",
+        require(jitter == 0 or 0 < jitter < self.command_resample_s / 2, f"{prefix}.command_time_jitter_s",
                f"must be >= 0 and below half of {prefix}.command_resample_s ({self.command_resample_s:g} s), "
                f"got {jitter!r}")
         for name in ("command_zero_probability", "command_edge_probability"):
-            _check(0.0 <= getattr(self, name) <= 1.0, f"{prefix}.{name}", f"must be in [0, 1], got {getattr(self, name)!r}")
-        _check(self.command_zero_probability + self.command_edge_probability <= 1.0, f"{prefix}.command_edge_probability",
+            require(0.0 <= getattr(self, name) <= 1.0, f"{prefix}.{name}", f"must be in [0, 1], got {getattr(self, name)!r}")
+        require(self.command_zero_probability + self.command_edge_probability <= 1.0, f"{prefix}.command_edge_probability",
                f"with {prefix}.command_zero_probability must sum to at most 1, got "
                f"{self.command_zero_probability:g} + {self.command_edge_probability:g}")
-        _check(0.0 <= self.push_probability <= 1.0, f"{prefix}.push_probability", "must be in [0, 1]")
-        _check(self.push_duration_s >= 0, f"{prefix}.push_duration_s", "must be >= 0")
-        _check(self.init_joint_noise_rad >= 0, f"{prefix}.init_joint_noise_rad", "must be >= 0")
-        _check(self.init_height_noise_m >= 0, f"{prefix}.init_height_noise_m", "must be >= 0")
-        _check(0 < self.max_abs_angle_rad <= math.pi, f"{prefix}.max_abs_angle_rad", f"must be in (0, pi], got {self.max_abs_angle_rad!r}")
-        _check(self.min_foot_distance_m >= 0, f"{prefix}.min_foot_distance_m", f"must be >= 0, got {self.min_foot_distance_m!r}")
+        require(0.0 <= self.push_probability <= 1.0, f"{prefix}.push_probability", "must be in [0, 1]")
+        require(self.push_duration_s >= 0, f"{prefix}.push_duration_s", "must be >= 0")
+        require(self.init_joint_noise_rad >= 0, f"{prefix}.init_joint_noise_rad", "must be >= 0")
+        require(self.init_height_noise_m >= 0, f"{prefix}.init_height_noise_m", "must be >= 0")
+        require(0 < self.max_abs_angle_rad <= math.pi, f"{prefix}.max_abs_angle_rad", f"must be in (0, pi], got {self.max_abs_angle_rad!r}")
+        require(self.min_foot_distance_m >= 0, f"{prefix}.min_foot_distance_m", f"must be >= 0, got {self.min_foot_distance_m!r}")
         self.randomize.check(f"{prefix}.randomize")
         latency_limit = MAX_LATENCY_TICKS * self.control_dt_s
-        _check(self.randomize.latency_s[1] <= latency_limit * (1 + 1e-9), f"{prefix}.randomize.latency_s",
+        require(self.randomize.latency_s[1] <= latency_limit * (1 + 1e-9), f"{prefix}.randomize.latency_s",
                f"must be at most {MAX_LATENCY_TICKS} control ticks ({latency_limit:g} s), got high {self.randomize.latency_s[1]}")
 
     @property
@@ -218,7 +218,7 @@ class RewardConfig:
         for field in dataclasses.fields(self):
             if (field.name.endswith("_scale") or field.name in self.TERMS + self.STEP_TERMS
                     or field.name == "alive_bonus"):
-                _check(getattr(self, field.name) >= 0, f"{prefix}.{field.name}", "must be >= 0")
+                require(getattr(self, field.name) >= 0, f"{prefix}.{field.name}", "must be >= 0")
 
     def weights(self) -> dict[str, float]:
         return {name: getattr(self, name) for name in self.TERMS}
@@ -286,30 +286,30 @@ class ControllerConfig:
     ankle_offset_rad: float = -0.8726646259971648  # -50 deg
 
     def check(self, prefix: str = "controller") -> None:
-        _check(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
-        _check(isinstance(self.touchdown_swap, bool), f"{prefix}.touchdown_swap", f"expected true/false, got {self.touchdown_swap!r}")
-        _check(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
-        _check(self.step_end_posture in STEP_END_POSTURES, f"{prefix}.step_end_posture",
+        require(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
+        require(isinstance(self.touchdown_swap, bool), f"{prefix}.touchdown_swap", f"expected true/false, got {self.touchdown_swap!r}")
+        require(self.touchdown_height_m > 0, f"{prefix}.touchdown_height_m", "must be > 0")
+        require(self.step_end_posture in STEP_END_POSTURES, f"{prefix}.step_end_posture",
                f"expected one of {', '.join(STEP_END_POSTURES)}, got {self.step_end_posture!r}")
-        _check(self.lateral_derivative in LATERAL_DERIVATIVES, f"{prefix}.lateral_derivative",
+        require(self.lateral_derivative in LATERAL_DERIVATIVES, f"{prefix}.lateral_derivative",
                f"expected one of {', '.join(LATERAL_DERIVATIVES)}, got {self.lateral_derivative!r}")
         for name in ("width_leak", "lean_leak"):
             value = getattr(self, name)
-            _check(0.0 <= value < 1.0, f"{prefix}.{name}", f"must be in [0, 1), got {value!r}")
-            _check(value == 0.0 or self.step_end_posture == "nominal", f"{prefix}.{name}",
+            require(0.0 <= value < 1.0, f"{prefix}.{name}", f"must be in [0, 1), got {value!r}")
+            require(value == 0.0 or self.step_end_posture == "nominal", f"{prefix}.{name}",
                    f"acts on the carried end posture, so it needs {prefix}.step_end_posture: nominal (got {self.step_end_posture!r})")
-        _check(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
-        _check(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
+        require(len(self.kp) == 5, f"{prefix}.kp", f"expected 5 values (hip roll, hip yaw, hip pitch, knee, foot), got {len(self.kp)}")
+        require(all(k >= 0 for k in self.kp), f"{prefix}.kp", "must be >= 0")
         for name, count in (("alpha_bounds_rad", 8), ("kd_bounds", 5), ("kfp_bounds", 4), ("kt_bounds", 4)):
             bounds = getattr(self, name)
-            _check(len(bounds) == count, f"{prefix}.{name}", f"expected {count} [low, high] pairs, got {len(bounds)}")
+            require(len(bounds) == count, f"{prefix}.{name}", f"expected {count} [low, high] pairs, got {len(bounds)}")
             for i, bound in enumerate(bounds):
                 _check_range(bound, f"{prefix}.{name}[{i}]")
         for name in ("kd_bounds", "kfp_bounds", "kt_bounds"):
             for i, bound in enumerate(getattr(self, name)):
-                _check(bound[0] >= 0, f"{prefix}.{name}[{i}]", f"gains must be >= 0, got low {bound[0]}")
-        _check(0 < self.foot_placement_ramp <= 0.5, f"{prefix}.foot_placement_ramp", "must be in (0, 0.5]")
-        _check(abs(self.ankle_offset_rad) < 3.2, f"{prefix}.ankle_offset_rad", "must be an angle in rad, |value| < pi")
+                require(bound[0] >= 0, f"{prefix}.{name}[{i}]", f"gains must be >= 0, got low {bound[0]}")
+        require(0 < self.foot_placement_ramp <= 0.5, f"{prefix}.foot_placement_ramp", "must be in (0, 0.5]")
+        require(abs(self.ankle_offset_rad) < 3.2, f"{prefix}.ankle_offset_rad", "must be an angle in rad, |value| < pi")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,13 +343,13 @@ class PolicyConfig:
     )
 
     def check(self, prefix: str = "policy") -> None:
-        _check(len(self.hidden_sizes) >= 1, f"{prefix}.hidden_sizes", "needs at least one hidden layer")
-        _check(all(h > 0 for h in self.hidden_sizes), f"{prefix}.hidden_sizes", "must be positive")
-        _check(self.final_layer_scale > 0, f"{prefix}.final_layer_scale", "must be > 0")
+        require(len(self.hidden_sizes) >= 1, f"{prefix}.hidden_sizes", "needs at least one hidden layer")
+        require(all(h > 0 for h in self.hidden_sizes), f"{prefix}.hidden_sizes", "must be positive")
+        require(self.final_layer_scale > 0, f"{prefix}.final_layer_scale", "must be > 0")
         for name in self.INPUT_RANGES:
             value = getattr(self, name)
             _check_range(value, f"{prefix}.{name}")
-            _check(value[0] < value[1], f"{prefix}.{name}", f"expected low < high, got {list(value)}")
+            require(value[0] < value[1], f"{prefix}.{name}", f"expected low < high, got {list(value)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -371,19 +371,19 @@ class ESConfig:
     output_bias_sigma_scale: float = 1.0
 
     def check(self, prefix: str = "es") -> None:
-        _check(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size",
+        require(self.population_size >= 2 and self.population_size % 2 == 0, f"{prefix}.population_size",
                f"must be an even number >= 2, got {self.population_size}")
-        _check(self.sigma > 0, f"{prefix}.sigma", f"must be > 0, got {self.sigma}")
-        _check(0 < self.sigma_decay <= 1, f"{prefix}.sigma_decay", "must be in (0, 1]")
-        _check(0 <= self.sigma_min <= self.sigma, f"{prefix}.sigma_min",
+        require(self.sigma > 0, f"{prefix}.sigma", f"must be > 0, got {self.sigma}")
+        require(0 < self.sigma_decay <= 1, f"{prefix}.sigma_decay", "must be in (0, 1]")
+        require(0 <= self.sigma_min <= self.sigma, f"{prefix}.sigma_min",
                f"must be in [0, {prefix}.sigma] = [0, {self.sigma:g}], got {self.sigma_min:g}")
-        _check(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
-        _check(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
-        _check(0 <= self.learning_rate_min <= self.learning_rate, f"{prefix}.learning_rate_min",
+        require(self.learning_rate > 0, f"{prefix}.learning_rate", f"must be > 0, got {self.learning_rate}")
+        require(0 < self.learning_rate_decay <= 1, f"{prefix}.learning_rate_decay", "must be in (0, 1]")
+        require(0 <= self.learning_rate_min <= self.learning_rate, f"{prefix}.learning_rate_min",
                f"must be in [0, {prefix}.learning_rate] = [0, {self.learning_rate:g}], got {self.learning_rate_min:g}")
-        _check(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
-        _check(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
-        _check(self.output_bias_sigma_scale > 0, f"{prefix}.output_bias_sigma_scale", "must be > 0")
+        require(self.weight_decay >= 0, f"{prefix}.weight_decay", "must be >= 0")
+        require(self.episodes_per_member >= 1, f"{prefix}.episodes_per_member", "must be >= 1")
+        require(self.output_bias_sigma_scale > 0, f"{prefix}.output_bias_sigma_scale", "must be > 0")
 
 
 STOP_WHEN = ("never", "paper_suite")
@@ -403,12 +403,12 @@ class StageUntil:
     for_generations: int = 1  # ... for this many consecutive generations of the stage
 
     def check(self, where: str) -> None:
-        _check((self.generation > 0) != (self.mean_episode_s > 0), where,
+        require((self.generation > 0) != (self.mean_episode_s > 0), where,
                "until: expected either {generation: N} or {mean_episode_s: X, for_generations: K}")
-        _check(self.generation >= 0, f"{where}: until.generation", "must be >= 1")
-        _check(self.mean_episode_s >= 0, f"{where}: until.mean_episode_s", "must be > 0")
-        _check(self.for_generations >= 1, f"{where}: until.for_generations", "must be >= 1")
-        _check(self.mean_episode_s > 0 or self.for_generations == 1, f"{where}: until.for_generations",
+        require(self.generation >= 0, f"{where}: until.generation", "must be >= 1")
+        require(self.mean_episode_s >= 0, f"{where}: until.mean_episode_s", "must be > 0")
+        require(self.for_generations >= 1, f"{where}: until.for_generations", "must be >= 1")
+        require(self.mean_episode_s > 0 or self.for_generations == 1, f"{where}: until.for_generations",
                "goes with until.mean_episode_s")
 
     def to_dict(self) -> dict:
@@ -462,31 +462,31 @@ class TrainConfig:
     gate_timeout_s: float = 1800.0
 
     def check(self, prefix: str = "train") -> None:
-        _check(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
-        _check(self.num_generations >= 1, f"{prefix}.num_generations", "must be >= 1")
-        _check(-2**63 <= self.seed < 2**63, f"{prefix}.seed", "must fit in a signed 64-bit integer (JAX's PRNG seed)")
-        _check(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
-        _check(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
-        _check(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
-        _check(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
-        _check(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
-        _check(self.gate_timeout_s > 0, f"{prefix}.gate_timeout_s", f"must be > 0 s, got {self.gate_timeout_s!r}")
-        _check(self.gate_randomize >= 0, f"{prefix}.gate_randomize", "must be >= 0 (0 = no randomized check)")
-        _check(0 <= self.gate_randomize_seed < 2**63, f"{prefix}.gate_randomize_seed", "must be in [0, 2^63)")
-        _check(0.0 < self.gate_survival <= 1.0, f"{prefix}.gate_survival", f"must be in (0, 1], got {self.gate_survival}")
-        _check(self.stop_when in STOP_WHEN, f"{prefix}.stop_when", f"expected one of {', '.join(STOP_WHEN)}, got {self.stop_when!r}")
+        require(self.backend in ("auto", "native", "mjx"), f"{prefix}.backend", f"expected auto, native or mjx, got {self.backend!r}")
+        require(self.num_generations >= 1, f"{prefix}.num_generations", "must be >= 1")
+        require(-2**63 <= self.seed < 2**63, f"{prefix}.seed", "must fit in a signed 64-bit integer (JAX's PRNG seed)")
+        require(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
+        require(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
+        require(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
+        require(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
+        require(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
+        require(self.gate_timeout_s > 0, f"{prefix}.gate_timeout_s", f"must be > 0 s, got {self.gate_timeout_s!r}")
+        require(self.gate_randomize >= 0, f"{prefix}.gate_randomize", "must be >= 0 (0 = no randomized check)")
+        require(0 <= self.gate_randomize_seed < 2**63, f"{prefix}.gate_randomize_seed", "must be in [0, 2^63)")
+        require(0.0 < self.gate_survival <= 1.0, f"{prefix}.gate_survival", f"must be in (0, 1], got {self.gate_survival}")
+        require(self.stop_when in STOP_WHEN, f"{prefix}.stop_when", f"expected one of {', '.join(STOP_WHEN)}, got {self.stop_when!r}")
         gated = self.gate_every > 0 or any(key == "train.gate_every" and isinstance(value, int) and value > 0
                                            for stage in self.stages for key, value in stage.overrides)
-        _check(self.stop_when == "never" or gated, f"{prefix}.stop_when",
+        require(self.stop_when == "never" or gated, f"{prefix}.stop_when",
                f"{self.stop_when} needs gates: set {prefix}.gate_every > 0 (or in a stage)")
         names = [stage.name for stage in self.stages]
         for i, stage in enumerate(self.stages):
             where = f"{prefix}.stages[{i}] {stage.name!r}"
-            _check(names.count(stage.name) == 1, where, "name: another stage has the same name")
-            _check(stage.until is not None or i == len(self.stages) - 1, where,
+            require(names.count(stage.name) == 1, where, "name: another stage has the same name")
+            require(stage.until is not None or i == len(self.stages) - 1, where,
                    "until: only the last stage may leave it out (it then runs to train.num_generations)")
             if i > 0 and stage.until is not None and stage.until.generation:
                 previous = [s.until.generation for s in self.stages[:i] if s.until.generation]
                 last = previous[-1] if previous else 0
-                _check(stage.until.generation > last, where,
+                require(stage.until.generation > last, where,
                        f"until.generation: {stage.until.generation} must be after the previous stage's {last}")

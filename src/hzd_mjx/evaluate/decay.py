@@ -81,9 +81,9 @@ def record_strides(theta: np.ndarray, config: Config, num_runs: int = 16, speed:
         pushes.append(Push(float(onset), 0.1, (magnitude * np.cos(heading), magnitude * np.sin(heading), 0.0)))
     chosen = [Scenario("reference", duration_s, commands)] + [
         Scenario(f"pushed_{i}", duration_s, commands, (push,)) for i, push in enumerate(pushes)]
-    backend = runner._backend(config, len(chosen), model, "numba", num_threads)
-    ticks = np.array([runner._num_ticks(s, config) for s in chosen], np.int64)
-    run = backend.run_recorded(runner._thetas(theta, len(chosen)), runner.scenario_episodes(chosen), ticks,
+    backend = runner.scenario_backend(config, len(chosen), model, "numba", num_threads)
+    ticks = np.array([runner.scenario_ticks(s, config) for s in chosen], np.int64)
+    run = backend.run_recorded(runner.repeat_theta(theta, len(chosen)), runner.scenario_episodes(chosen), ticks,
                                capacity=int(ticks.max()))
     record, nq, dt = run.recording, backend.model.nq, config.env.control_dt_s
     reference_ticks = record.ticks[0, :record.length[0]]

@@ -14,7 +14,7 @@ import numpy as np
 from hzd_mjx.evaluate.plan import PushSearchTask, RandomizedTask, ScenarioTask, task_key
 
 
-def _describe(key: str, result: dict) -> str:
+def describe_result(key: str, result: dict) -> str:
     if "error" in result:
         return f"{key}: ERROR {result['error']}"
     if "survival_rate" in result:
@@ -106,7 +106,7 @@ def finished_results(report: dict) -> dict[str, dict]:
             and key not in errors}
 
 
-def _write_atomic(path: pathlib.Path, text: str) -> None:
+def write_atomic(path: pathlib.Path, text: str) -> None:
     """Writes to a temporary file beside path, then renames it over path: a reader never sees half a file."""
     partial = path.with_name(f".{path.name}.partial")
     partial.write_text(text)

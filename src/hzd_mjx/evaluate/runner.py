@@ -36,7 +36,7 @@ TICKS: tuple[str, ...] = ("numba", "jax")
 
 
 @functools.lru_cache(maxsize=8)
-def _backend(config: Config, num_envs: int, model: mujoco.MjModel | None, tick: str = "jax",
+def scenario_backend(config: Config, num_envs: int, model: mujoco.MjModel | None, tick: str = "jax",
              num_threads: int = 0) -> NativeBackend:
     """One backend (and its compiled tick) per config, batch size, model and tick, reused across runs."""
     model = model if model is not None else common.make_training_model(config)
@@ -81,7 +81,7 @@ def _batched(episode: episode_lib.Episode, count: int) -> episode_lib.Episode:
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (count, *x.shape)), episode)
 
 
-def _num_ticks(scenario: Scenario, config: Config) -> int:
+def scenario_ticks(scenario: Scenario, config: Config) -> int:
     return int(round(scenario.duration_s / config.env.control_dt_s))
 
 
@@ -156,9 +156,9 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     scenarios = list(scenarios)
     if tick not in TICKS:
         raise ValueError(f"simulate: tick must be one of {TICKS}, got {tick!r}")
-    backend = _backend(config, len(scenarios), model, tick, num_threads)
-    ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
-    thetas, episodes = _thetas(theta, len(scenarios)), scenario_episodes(scenarios)
+    backend = scenario_backend(config, len(scenarios), model, tick, num_threads)
+    ticks = np.array([scenario_ticks(s, config) for s in scenarios], np.int64)
+    thetas, episodes = repeat_theta(theta, len(scenarios)), scenario_episodes(scenarios)
     if episode_values is not None:
         episodes = with_values(episodes, episode_values)
     if tick == "jax":
@@ -194,13 +194,13 @@ def survives_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
     """(N,) bool: which of the scenarios the robot walks to the end without a fall (numba kernel, one
     batch, nothing recorded)."""
     scenarios = list(scenarios)
-    backend = _backend(config, len(scenarios), model, "numba", num_threads)
-    ticks = np.array([_num_ticks(s, config) for s in scenarios], np.int64)
-    run = backend.run_recorded(_thetas(theta, len(scenarios)), scenario_episodes(scenarios), ticks)
+    backend = scenario_backend(config, len(scenarios), model, "numba", num_threads)
+    ticks = np.array([scenario_ticks(s, config) for s in scenarios], np.int64)
+    run = backend.run_recorded(repeat_theta(theta, len(scenarios)), scenario_episodes(scenarios), ticks)
     return (run.end.ist[:, I.alive] != 0) & ~np.asarray(run.result.diverged, bool)
 
 
-def _thetas(theta: np.ndarray, count: int) -> np.ndarray:
+def repeat_theta(theta: np.ndarray, count: int) -> np.ndarray:
     theta = np.asarray(theta, np.float32)
     return np.ascontiguousarray(np.broadcast_to(theta, (count, theta.shape[-1])))
 
@@ -269,9 +269,9 @@ def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
         raise ValueError(f"walk_to_section: phase must be in [0, 1), got {phase}")
     scenario = _constant_speed(speed, settle_s + 2.0 + config.controller.step_time_s)
     episode = _batched(scenario_episode(scenario), 1)
-    backend = _backend(config, 1, model, "numba", num_threads)
-    total = _num_ticks(scenario, config)
-    run = backend.run_recorded(_thetas(theta, 1), episode, total, capacity=total)
+    backend = scenario_backend(config, 1, model, "numba", num_threads)
+    total = scenario_ticks(scenario, config)
+    run = backend.run_recorded(repeat_theta(theta, 1), episode, total, capacity=total)
     ticks = run.recording.ticks[0, :int(run.recording.length[0])]
     t = np.arange(len(ticks)) * dt
     sections = np.flatnonzero((t >= settle_s) & (ticks[:, R.stance] == symmetry.RIGHT)
@@ -281,7 +281,7 @@ def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
     section = int(sections[0]) + int(round(phase * config.controller.step_time_s / dt))
     if section >= len(ticks) or not ticks[section, R.alive]:
         raise RuntimeError(f"return map: the robot fell before the section after {settle_s} s at {speed} m/s")
-    start = backend.run_recorded(_thetas(theta, 1), episode, section).end
+    start = backend.run_recorded(repeat_theta(theta, 1), episode, section).end
     return start, int(round(2 * config.controller.step_time_s / dt))
 
 
@@ -291,8 +291,8 @@ def run_from(theta: np.ndarray, config: Config, model: mujoco.MjModel | None, sp
     constant command of `speed` m/s, as one numba batch: the KernelRun (no recording)."""
     count = len(start.qpos)
     episode = _batched(scenario_episode(_constant_speed(speed, 1.0)), count)
-    return _backend(config, count, model, "numba", num_threads).run_recorded(
-        _thetas(theta, count), episode, num_ticks, start=start)
+    return scenario_backend(config, count, model, "numba", num_threads).run_recorded(
+        repeat_theta(theta, count), episode, num_ticks, start=start)
 
 
 def make_return_map(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
@@ -335,7 +335,7 @@ def _make_return_map_jax(theta: np.ndarray, config: Config, model: mujoco.MjMode
                          settle_s: float):
     """`make_return_map` on the JAX tick, one simulation a call."""
     theta = np.asarray(theta, np.float32)[None]
-    backend = _backend(config, 1, model)
+    backend = scenario_backend(config, 1, model)
     scenario = Scenario(name="return_map", duration_s=settle_s + 2.0, commands=(Command(0.0, speed, 0.0),))
     episode = _batched(scenario_episode(scenario), 1)
     snapshot = {}
@@ -347,7 +347,7 @@ def _make_return_map_jax(theta: np.ndarray, config: Config, model: mujoco.MjMode
             snapshot.update(qpos=batch.bind("qpos")[0].copy(), qvel=batch.bind("qvel")[0].copy(), tick=tick)
 
     # Record the state of the tick at which a right-stance step begins, then restart from it.
-    backend.rollout(theta, episode, _num_ticks(scenario, config), recorder=catch_section)
+    backend.rollout(theta, episode, scenario_ticks(scenario, config), recorder=catch_section)
     if "qpos" not in snapshot:
         raise RuntimeError(f"return map: the robot fell before a right-stance section after {settle_s} s at {speed} m/s")
 

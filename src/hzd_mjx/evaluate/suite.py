@@ -45,7 +45,7 @@ from hzd_mjx.evaluate.plan import (
     task_key,
 )
 from hzd_mjx.evaluate.push_search import max_survivable_forces
-from hzd_mjx.evaluate.report import _describe, _write_atomic, build_report, finished_results as finished_results
+from hzd_mjx.evaluate.report import build_report, describe_result, write_atomic, finished_results as finished_results
 from hzd_mjx.evaluate.scenarios import PAPER_CONTROL_DT_S, PAPER_PHYSICS_DT_S, Scenario
 from hzd_mjx.evaluate.trajectory import Trajectory, write_csv
 
@@ -352,7 +352,7 @@ def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool =
                 on_result(key, result)
             bar.update(1)
             if not quiet:
-                bar.write(_describe(key, result), file=sys.stderr)
+                bar.write(describe_result(key, result), file=sys.stderr)
 
         if batched(context):
             for group in _batches(tasks):
@@ -400,7 +400,7 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
     def partial(key: str, result: dict) -> None:
         results[key] = result
         if out is not None:
-            _write_atomic(out / "report.json", json.dumps(build_report(results, tasks, header), indent=2,
+            write_atomic(out / "report.json", json.dumps(build_report(results, tasks, header), indent=2,
                                                           allow_nan=False) + "\n")
 
     run_tasks(context, remaining, jobs, progress, quiet, on_result=partial)
@@ -417,7 +417,7 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
     run["resumed"] = sorted(set(results) - {task_key(t) for t in remaining})
     report["run"] = dict(run, wall_s=round(time.perf_counter() - start, 2))
     if out is not None:
-        _write_atomic(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
+        write_atomic(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
     return report
 
 

@@ -31,6 +31,6 @@ scratch row; the functions are inlined into `core.tick_one`; they take the confi
 reads its fields at its top, before any branch or loop.
 """
 
-from hzd_mjx.kernel import _cache
+from hzd_mjx.kernel import numba_cache
 
-_cache.install()
+numba_cache.install()
