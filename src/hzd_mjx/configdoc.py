@@ -129,7 +129,7 @@ def render() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="python -m hzd_mjx.configdoc", description=__doc__.splitlines()[0],
                                      epilog="examples:\n  python -m hzd_mjx.configdoc --out docs/configuration.md\n"
                                             "  python -m hzd_mjx.configdoc --check docs/configuration.md",
                                      formatter_class=argparse.RawDescriptionHelpFormatter)

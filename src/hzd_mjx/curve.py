@@ -21,6 +21,12 @@ from hzd_mjx import config as config_lib
 from hzd_mjx import usage
 from hzd_mjx.rundir import CONFIG_FILE, METRICS_FILE, read_metrics
 
+HELP_EXAMPLES = (
+    "python -m hzd_mjx.curve checkpoints/cassie_walk --out curve.png   # the shipped policy's training",
+    "python -m hzd_mjx.curve runs/smoke                                # writes runs/smoke/training_curve.png",
+    "python -m hzd_mjx.curve runs/stage1 runs/stage2 --out curve.png   # stages of one training, end to end",
+)
+
 
 def _read_stage(run_dir: pathlib.Path) -> tuple[list[dict], float | None]:
     try:
@@ -37,7 +43,8 @@ def _read_stage(run_dir: pathlib.Path) -> tuple[list[dict], float | None]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = usage.ArgumentParser(prog="python -m hzd_mjx.curve", description=__doc__.splitlines()[0],
-                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+                                  formatter_class=argparse.RawDescriptionHelpFormatter,
+                                  epilog=usage.help_epilog(HELP_EXAMPLES, __doc__.split("\n\n", 2)[2]))
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="training run directories (hold metrics.jsonl), in order")
     parser.add_argument("--out", help="the PNG to write (default: the last RUN_DIR/training_curve.png)")
     parser.add_argument("--title", default="", help="figure title")

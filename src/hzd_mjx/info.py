@@ -11,6 +11,7 @@ Exit status: 0 done, 1 writing --export-xml failed, 2 bad input (options, the ch
 
 from __future__ import annotations
 
+import argparse
 import importlib.metadata
 import json
 import math
@@ -20,6 +21,12 @@ import platform
 import sys
 
 from hzd_mjx import usage
+
+HELP_EXAMPLES = (
+    "python -m hzd_mjx.info                                          # model, versions, JAX devices, policy",
+    "python -m hzd_mjx.info --json --checkpoint checkpoints/cassie_walk   # adds checkpoint.generation, .params_sha256",
+    "python -m hzd_mjx.info --export-xml cassie.xml                  # an MJCF to open in MuJoCo's viewer",
+)
 
 PACKAGES = ("hzd_mjx", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "orbax-checkpoint", "numba",
             "numpy")
@@ -108,7 +115,9 @@ def _print_human(info: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = usage.ArgumentParser(prog="python -m hzd_mjx.info", description=__doc__.splitlines()[0])
+    parser = usage.ArgumentParser(prog="python -m hzd_mjx.info", description=__doc__.splitlines()[0],
+                                  formatter_class=argparse.RawDescriptionHelpFormatter,
+                                  epilog=usage.help_epilog(HELP_EXAMPLES, __doc__.split("\n\n", 2)[2]))
     parser.add_argument("--json", action="store_true", help="print JSON")
     parser.add_argument("--variant", choices=("full", "feet"), default="full", help="collision model (default full)")
     parser.add_argument("--timestep", type=float, default=0.0005, help="physics timestep, s (default 0.0005)")

@@ -29,11 +29,17 @@ from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
 
 DEFAULT_CPU_PRESET = "recipe"  # configs/recipe.yaml: stages and gates, ends at the first passing checkpoint
 DEFAULT_GPU_PRESET = "gpu"
+HELP_EXAMPLES = (
+    "python -m hzd_mjx.train --config smoke --run-dir runs/smoke   # a first run: a few minutes on a CPU",
+    "python -m hzd_mjx.train --run-dir runs/smoke --resume         # continue exactly where it stopped",
+    "python -m hzd_mjx.train --seed 1 --run-dir runs/recipe-s1     # the run behind checkpoints/cassie_walk",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = usage.ArgumentParser(prog="python -m hzd_mjx.train", description=__doc__.splitlines()[0],
-                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+                                  formatter_class=argparse.RawDescriptionHelpFormatter,
+                                  epilog=usage.help_epilog(HELP_EXAMPLES, __doc__.split("\n\n", 2)[2]))
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. es.sigma=0.05")
     parser.add_argument("--config", help="a YAML file or a preset name in configs/ (default: recipe, or gpu on a GPU)")
     parser.add_argument("--run-dir", help="where checkpoints and metrics go (default: runs/<preset>-<time>)")

@@ -58,3 +58,10 @@ def check_writable_file(path: str | pathlib.Path, option: str) -> None:
         problem = _write_problem(path.parent)
     if problem:
         raise UsageError(f"{option} {path}: {problem}")
+
+
+def help_epilog(examples: tuple[str, ...], notes: str = "") -> str:
+    """The epilog of a command's --help: `notes` (a paragraph or none), then `examples` (command lines,
+    each with an optional `# comment`) under "examples:", last, so that --help ends with them."""
+    lines = [notes.strip(), ""] if notes.strip() else []
+    return "\n".join([*lines, "examples:", *(f"  {example}" for example in examples)])

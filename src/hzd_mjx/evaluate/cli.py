@@ -31,15 +31,20 @@ import pathlib
 import sys
 
 from hzd_mjx.evaluate import scenarios as scenarios_lib
-from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_dir
+from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_dir, help_epilog
 
 ANALYSES, SLOW_ANALYSES = scenarios_lib.ANALYSES, scenarios_lib.SLOW_ANALYSES
+HELP_EXAMPLES = (
+    "python -m hzd_mjx.evaluate --list                                   # what the suite holds",
+    "python -m hzd_mjx.evaluate --checkpoint checkpoints/cassie_walk --out eval/cassie_walk --quick",
+    "python -m hzd_mjx.evaluate --checkpoint checkpoints/cassie_walk --out eval/fixed --scenario fixed_speed --video",
+)
 RESERVED_NAMES = ("report", "limit_cycles", "floquet", "push_search", "eval_config")  # analysis outputs
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="python -m hzd_mjx.evaluate", description=__doc__.split("\n\n")[0],
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(HELP_EXAMPLES))
     parser.add_argument("--checkpoint", help="a checkpoint or a training run directory (required)")
     parser.add_argument("--out", help="output directory (created if missing; required)")
     parser.add_argument("--scenario", nargs="+", action="extend", metavar="FILE_OR_NAME",

@@ -25,16 +25,21 @@ import time
 
 from hzd_mjx.evaluate import scenarios as scenarios_lib
 from hzd_mjx.play import keys as keys_lib
-from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_file
+from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_file, help_epilog
 
 DEFAULT_CHECKPOINT = pathlib.Path(__file__).resolve().parents[3] / "checkpoints" / "cassie_walk"
 SYNC_HZ = 60.0  # viewer frames per second, at most, of the wall clock and of the play clock
 OVERLAY_HZ = 5.0  # overlay updates per second of wall time
+HELP_EXAMPLES = (
+    "python -m hzd_mjx.play                                   # the shipped policy in MuJoCo's viewer",
+    "python -m hzd_mjx.play --headless --scenario fixed_speed --csv out/play.csv --video out/play.mp4",
+    "python -m hzd_mjx.play --headless --scenario varying_speed --events keys.json   # keys pressed from a file",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="python -m hzd_mjx.play", description=__doc__.split("\n\n")[0],
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
+                            formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(HELP_EXAMPLES))
     parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                         help="a checkpoint or training run directory (default: the shipped checkpoints/cassie_walk)")
     parser.add_argument("--model-xml", metavar="FILE", help="play on this Cassie MJCF instead of the project's full model")
