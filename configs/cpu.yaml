@@ -1,5 +1,5 @@
 # The fastest-training preset on a CPU (native backend): 1 kHz physics with PD every physics step and a
-# 500 Hz controller (the dynamics match 2 kHz to 0.1 mm over a fall, see README), 5 s episodes.
+# 500 Hz controller (the dynamics match 2 kHz to 0.1 mm over a fall, docs/history.md), 5 s episodes.
 # Evaluation always runs at the paper's 2 kHz / 1 kHz whatever this says.
 env:
   physics_dt_s: 0.001

@@ -12,7 +12,7 @@
 #   size, so a cleaner gradient with the same rate moves as far per generation, in a better direction. The
 #   anchors do the same: OpenAI-ES (Salimans et al. 2017) kept Adam's rate fixed as it scaled to ~1,000s of
 #   workers, and brax's ES trainer takes the population as a free knob beside a fixed Adam rate.
-# Size it to a device with `es.population_size=N` (even; a multiple of the GPU count): README "On a GPU".
+# Size it to a device with `es.population_size=N` (even; a multiple of the GPU count): docs/training.md "On a GPU".
 extends: recipe
 es:
   population_size: 1024

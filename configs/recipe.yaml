@@ -1,5 +1,5 @@
 # The main job on a CPU: a walking policy from scratch in one run (`--seed 1` trained checkpoints/cassie_walk),
-# in the stages of the hand-steered lineage (docs/previous_policy.md): the `walk` preset's settings at 500 Hz
+# in the stages of the hand-steered lineage (docs/history.md): the `walk` preset's settings at 500 Hz
 # physics plus policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new command every 5 s, then the
 # tracking stage: a new command every 3 s (each component at 0 or at an end of its range now and then, each
 # change up to 1 s off the 3-s grid), the per-step tracking terms, the width and lean leaks and sigma 0.02,
@@ -8,7 +8,7 @@
 # each lists what it changes from the settings below. configs/recipe_1khz.yaml is the same at 1 kHz with
 # uniform commands on the grid (checkpoints/cassie_walk/TRAINING.md, "How today's recipe was arrived at", compares them).
 env:
-  physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (README "How it works": "Training rates")
+  physics_dt_s: 0.002         # 500 Hz physics and PD, the controller's rate (docs/design.md "Training rates")
   control_dt_s: 0.002
   episode_steps: 2500         # 5 s
   solver_iterations: 4

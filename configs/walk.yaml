@@ -1,7 +1,7 @@
 # The settings the walking recipes build on (configs/recipe.yaml, recipe_1khz.yaml) on a CPU: the `cpu` preset's
 # rates with wide controller bounds, a wider noise on the policy's output biases, and step ends that
 # mirror the previous step's desired posture (controller.step_end_posture: nominal). Training starts with
-# these 5-s episodes; the recipes continue with longer ones as stages of one run (README "Stages").
+# these 5-s episodes; the recipes continue with longer ones as stages of one run (docs/training.md "Stages").
 # Evaluation always runs at the paper's 2 kHz / 1 kHz on the full model.
 env:
   physics_dt_s: 0.001
