@@ -6,11 +6,11 @@
 
 Plans:
   quick   `python -m hzd_mjx.evaluate --quick`: every built-in scenario and the limit cycles.
-  full    the whole suite: also the push search (4 directions, 1 N) and the Floquet analysis.
+  full    the whole suite: also the push search (4 directions, 1 N) and the Floquet analysis (numba tick
+          only: the JAX tick's full plan skips it).
 Each plan and tick runs as the command a user types, in a fresh process (imports, compiles and files
 included); the wall time of the command and the suite's own (report.json "run") are reported, with
 every scenario's fell / tracking errors and the largest pushes, so the two ticks can be compared.
-`--jax-jobs` sets the JAX tick's worker processes (the numba tick's batches use every core).
 
 Recording: the built-in scenarios as one batch on the numba kernel, every control tick recorded
 (`runner.simulate_batch`) against the same rollouts with nothing recorded (`runner.survives_batch`),
@@ -40,24 +40,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--checkpoint", default=str(SHIPPED), help="checkpoint or run directory (default: shipped)")
     parser.add_argument("--ticks", nargs="+", choices=("numba", "jax"), default=["numba", "jax"])
     parser.add_argument("--plans", nargs="+", choices=("quick", "full"), default=["quick", "full"])
-    parser.add_argument("--jax-jobs", type=int, default=2, help="worker processes of the JAX tick's suite")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of the recording measurement (0: skip it)")
     parser.add_argument("--nudges", type=int, default=12, help="nudged policies of the sensitivity measure (0: skip)")
     parser.add_argument("--sensitivity-scenarios", nargs="+", default=["fixed_speed", "varying_speed"])
     parser.add_argument("--json", metavar="FILE", help="write the rows as a JSON list")
     args = parser.parse_args(argv)
-    if args.jax_jobs < 1 or args.repeats < 0 or args.nudges < 0:
-        parser.error("--jax-jobs must be >= 1, --repeats and --nudges >= 0")
+    if args.repeats < 0 or args.nudges < 0:
+        parser.error("--repeats and --nudges must be >= 0")
     return args
 
 
-def run_plan(checkpoint: str, tick: str, plan: str, jax_jobs: int) -> dict:
+def run_plan(checkpoint: str, tick: str, plan: str) -> dict:
     """One `python -m hzd_mjx.evaluate` command; its wall time and the report's figures."""
     with tempfile.TemporaryDirectory(prefix="hzd-eval-bench-") as out:
         command = [sys.executable, "-m", "hzd_mjx.evaluate", "--checkpoint", checkpoint, "--out", out,
                    "--tick", tick, "--no-progress"] + (["--quick"] if plan == "quick" else [])
-        if tick == "jax":
-            command += ["--jobs", str(jax_jobs)]
+        if tick == "jax" and plan == "full":
+            command += ["--skip", "floquet"]
         start = time.perf_counter()
         completed = subprocess.run(command, capture_output=True, text=True)
         wall_s = time.perf_counter() - start
@@ -134,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for plan in args.plans:
         for tick in args.ticks:
-            row = run_plan(args.checkpoint, tick, plan, args.jax_jobs)
+            row = run_plan(args.checkpoint, tick, plan)
             rows.append(row)
             print(f"{plan:5s} {tick:5s} command {row['command_wall_s']:8.1f} s  suite {row['suite_wall_s']:8.1f} s  "
                   f"max push {row['max_push_N']}  floquet {row['floquet_max_abs']}", flush=True)

@@ -1,14 +1,14 @@
-"""Does the dominant Floquet multiplier predict how fast a small push dies out? (issue 25)
+"""Does the dominant Floquet multiplier predict how fast a small push dies out?
 
     python benchmarks/floquet_decay.py                       # the shipped policy at 0.5 m/s, 5 push seeds
     python benchmarks/floquet_decay.py --speeds 0 0.5 1.0 --seeds 3 --json floquet_decay.json
 
-Per speed: the full-state finite-difference stride map (`section_map.gait_floquet`, Newton shooting to the
+Per speed: the full-state finite-difference stride map (`stability.gait_floquet`, Newton shooting to the
 fixed point) gives the largest |multiplier|; then, for each push seed, 16 simulations with one 10-20 N,
-0.1-s push each once the gait has walked as long as the map did (`decay.record_strides`, `--settle-s`)
-give the measured decay per stride (`decay.decay_factor`: the median over the runs of the log-linear slope
-of the deviation's norm) and the stride map fitted to the same deviations (`decay.fit_stride_map`).
-Printed per seed, with |measured - largest multiplier|, the number issue 25 asks to be within 0.1.
+0.1-s push each once the gait has walked as long as the map did (`stability.record_strides`, `--settle-s`)
+give the measured decay per stride (`stability.decay_factor`: the median over the runs of the log-linear slope
+of the deviation's norm) and the stride map fitted to the same deviations (`stability.fit_stride_map`).
+Printed per seed, with |measured - largest multiplier|.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from hzd_mjx import checkpoint, config as config_lib
     from hzd_mjx.backends import common
-    from hzd_mjx.evaluate import decay, section_map, suite
+    from hzd_mjx.evaluate import stability, suite
 
     theta, config_dict, _ = checkpoint.load_params(args.checkpoint)
     theta = np.asarray(theta)
@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for speed in args.speeds:
         start = time.perf_counter()
-        analysis = section_map.gait_floquet(theta, config, model, speed=speed, check_steps=False,
-                                            num_threads=args.threads)
+        analysis = stability.gait_floquet(theta, config, model, speed, stability.FloquetSettings(check_steps=False),
+                                          args.threads)
         fd_s = time.perf_counter() - start
         if "max_abs" not in analysis:
             print(f"{speed:g} m/s: {analysis.get('refused')}")
@@ -67,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{fd_s:.0f} s); dominant mode {analysis['dominant_mode'][0]['coordinate']}")
         measured_all = []
         settle_s = args.settle_s if args.settle_s is not None else (
-            suite.FLOQUET_SETTLE_S + analysis["settle_strides"] * 2 * config.controller.step_time_s)
+            stability.FLOQUET_SETTLE_S + analysis["settle_strides"] * 2 * config.controller.step_time_s)
         for seed in range(args.seeds):
-            data = decay.record_strides(theta, config, num_runs=args.runs, speed=speed, num_strides=args.strides,
-                                        seed=seed, model=model, num_threads=args.threads, settle_s=settle_s)
-            fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
+            experiment = stability.StrideExperiment(num_runs=args.runs, speed=speed, num_strides=args.strides,
+                                                    seed=seed, settle_s=settle_s)
+            data = stability.record_strides(theta, config, experiment, model, args.threads)
+            fit, measured = stability.fit_stride_map(data), stability.decay_factor(data)["factor_per_stride"]
             measured_all.append(measured)
             row = {"speed": speed, "seed": seed, "settle_s": settle_s, "largest_multiplier": largest, "measured_decay": measured,
                    "pushes_fit_max_abs": fit["max_abs"], "difference": abs(measured - largest),

@@ -1,8 +1,9 @@
 """Evaluation outputs on synthetic trajectories: CSV, metrics with known answers, figures, the
-suite's report.json (in-process and with spawned workers), video, and the CLI's error paths.
+suite's report.json, video, and the CLI's error paths.
 
 The synthetic robot walks with 0.35-s steps; its pelvis velocity is the command plus a known bias
-plus sway, and it falls when pushed harder than PUSH_LIMIT_N; its return map is linear.
+plus sway, and it falls when pushed harder than PUSH_LIMIT_N; its Floquet multipliers are MULTIPLIERS.
+It stands in for the simulation through the runner's public functions (`synthetic` fixture).
 """
 
 import json
@@ -16,7 +17,6 @@ import pytest
 
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import cli, metrics, plots, scenarios, suite
-from hzd_mjx.evaluate.floquet import floquet_multipliers
 from hzd_mjx.evaluate.trajectory import CSV_COLUMNS, Trajectory, read_csv, write_csv
 from hzd_mjx.robot import names
 
@@ -26,17 +26,28 @@ PUSH_LIMIT_N = 37.3
 MULTIPLIERS = np.array([0.7, -0.45, 0.2])
 
 
+def _schedules(scenario, dt):
+    """(t (T,), cmd (T, 2), force (T, 3)): the scenario's command and push force at every tick of dt seconds."""
+    count = scenarios.num_ticks(scenario.duration_s, dt)
+    first = lambda t: int(np.ceil(t / dt - 1e-6))  # noqa: E731 -- the first tick at or after t
+    t, cmd, force = np.arange(count) * dt, np.zeros((count, 2)), np.zeros((count, 3))
+    for command in scenario.commands:
+        cmd[first(command.t):] = (command.vx, command.vy)
+    for push in scenario.pushes:
+        force[first(push.t):first(push.t + push.duration_s)] += push.force_N
+    return t, cmd, force
+
+
 def synthetic_gait(scenario, dt=0.001, asymmetry=0.0, fall_at=None):
     """A Trajectory of an ideal walker following `scenario`: per-step mean vx = cmd + BIAS_VX, per-step
     mean vy = cmd +- 2 SWAY_VY / pi (alternating), joints mirrored between the legs one step apart
     (the right leg's amplitude scaled by 1 + asymmetry)."""
-    sched = scenarios.make_schedules(scenario, dt)
-    t = sched.t
+    t, cmd, force = _schedules(scenario, dt)
     step_index = np.floor(t / STEP_S + 1e-9).astype(int)
     stance = (step_index + 1) % 2
     phase = (t - step_index * STEP_S) / STEP_S
-    vel = np.column_stack([sched.cmd[:, 0] + BIAS_VX + 0.1 * np.sin(2 * np.pi * t / STEP_S),
-                           sched.cmd[:, 1] + SWAY_VY * np.sin(np.pi * t / STEP_S),
+    vel = np.column_stack([cmd[:, 0] + BIAS_VX + 0.1 * np.sin(2 * np.pi * t / STEP_S),
+                           cmd[:, 1] + SWAY_VY * np.sin(np.pi * t / STEP_S),
                            0.02 * np.cos(2 * np.pi * t / STEP_S)])
     pos = np.cumsum(vel, axis=0) * dt + [0.0, 0.0, 0.95]
     rpy = np.column_stack([0.02 * np.sin(np.pi * t / STEP_S), 0.01 * np.cos(2 * np.pi * t / STEP_S), np.zeros_like(t)])
@@ -52,7 +63,7 @@ def synthetic_gait(scenario, dt=0.001, asymmetry=0.0, fall_at=None):
         joint_q[:, right] = sign * (1 + asymmetry) * (amplitude * np.sin(w * ts + offset) + 0.1 * amplitude * np.sin(2 * w * ts))
         joint_dq[:, right] = sign * (1 + asymmetry) * (amplitude * w * np.cos(w * ts + offset) + 0.2 * amplitude * w * np.cos(2 * w * ts))
     fell = np.zeros(len(t), bool) if fall_at is None else t >= fall_at
-    traj = Trajectory(t=t, cmd=sched.cmd, pelvis_pos=pos, pelvis_vel=vel, rpy=rpy, force=sched.force, fell=fell,
+    traj = Trajectory(t=t, cmd=cmd, pelvis_pos=pos, pelvis_vel=vel, rpy=rpy, force=force, fell=fell,
                       joint_q=joint_q, joint_dq=joint_dq, stance=stance, phase=phase)
     return traj if fall_at is None else traj.until(fall_at + 0.1)  # the runner stops soon after a fall
 
@@ -74,17 +85,42 @@ def fake_simulate(scenario, theta, config, model=None, record_qpos=False):
     return Trajectory(**{**traj.__dict__, "qpos": qpos})
 
 
-def fake_make_return_map(theta, config, model=None, speed=0.5):
-    rng = np.random.default_rng(3)
-    basis = np.eye(3) + 0.2 * rng.standard_normal((3, 3))
-    matrix = basis @ np.diag(MULTIPLIERS) @ np.linalg.inv(basis)
-    x_star = np.array([0.5, 0.1, -0.2])
-    return x_star, lambda x: x_star + matrix @ (x - x_star)
+def fake_simulate_batch(chosen, theta, config, model=None, record_qpos=False, num_threads=0, tick="numba",
+                        models=None, episode_values=None):
+    """`runner.simulate_batch` on the synthetic walker."""
+    return [fake_simulate(scenario, theta, config, model, record_qpos) for scenario in chosen]
+
+
+def fake_survives_batch(chosen, theta, config, model=None, num_threads=0, tick="numba"):
+    """`runner.survives_batch` on the synthetic walker."""
+    return np.array([not np.any(fake_simulate(scenario, theta, config, model).fell) for scenario in chosen])
+
+
+def fake_analyze(theta, config, model=None, speed=0.5, eps=2e-3, num_threads=0):
+    """`stability.analyze` of a gait whose multipliers are MULTIPLIERS."""
+    multipliers = [[float(v), 0.0] for v in sorted(MULTIPLIERS, key=abs, reverse=True)]
+    entry = {"speed": speed, "multipliers": multipliers, "max_abs": 0.7, "stable": True, "residual": 0.0}
+    return {"method": "full_state", "speed": speed, "eps": eps, "speeds": {f"{speed:g}": entry},
+            "floquet_max_abs": 0.7, "stable": True, "multipliers": multipliers, "fixed_point_residual": 0.0,
+            "data_driven": {}}
+
+
+def use_synthetic_walker(setattr_fn=setattr):
+    """The runner's simulations and the stability analysis replaced by the synthetic walker's."""
+    from hzd_mjx.evaluate import runner, stability
+
+    setattr_fn(runner, "simulate_batch", fake_simulate_batch)
+    setattr_fn(runner, "survives_batch", fake_survives_batch)
+    setattr_fn(stability, "analyze", fake_analyze)
+
+
+@pytest.fixture
+def synthetic(monkeypatch):
+    use_synthetic_walker(monkeypatch.setattr)
 
 
 def _context(out_dir, **changes):
-    base = dict(theta=np.arange(5.0), config=suite.eval_config(config_lib.Config()), out_dir=str(out_dir),
-                simulate_fn=fake_simulate, make_return_map_fn=fake_make_return_map)
+    base = dict(theta=np.arange(5.0), config=suite.eval_config(config_lib.Config()), out_dir=str(out_dir))
     base.update(changes)
     return suite.EvalContext(**base)
 
@@ -204,8 +240,7 @@ def test_figures_are_written(tmp_path):
     assert _is_png(plots.plot_tracking(traj, tmp_path / "push.png", "push"))
     assert _is_png(plots.plot_tracking(synthetic_gait(scenarios.builtin_scenarios()["varying_speed"]), tmp_path / "vary.png"))
     assert _is_png(plots.plot_limit_cycles(metrics.limit_cycle(traj, 4.0), tmp_path / "cycles.png", "cycles"))
-    x_star, return_map = fake_make_return_map(None, None)
-    assert _is_png(plots.plot_floquet(floquet_multipliers(return_map, x_star), tmp_path / "floquet.png"))
+    assert _is_png(plots.plot_multipliers({"0.5": [[0.7, 0.0], [-0.45, 0.0], [0.2, 0.1]]}, tmp_path / "floquet.png"))
     search = {"forward": {"max_force_N": 40.0, "status": "found", "history": [[0.0, True], [80.0, False], [40.0, True]]},
               "left": {"max_force_N": None, "status": "low_fails", "history": [[0.0, False]]}}
     assert _is_png(plots.plot_push_search(search, tmp_path / "search.png"))
@@ -215,14 +250,14 @@ def test_figures_are_written(tmp_path):
 # The suite.
 
 
-def test_suite_report_on_the_synthetic_walker(tmp_path):
+def test_suite_report_on_the_synthetic_walker(tmp_path, synthetic):
     builtin = scenarios.builtin_scenarios()
     chosen = [builtin["speed_vx_+0.5"], builtin["push_forward_40N_vx_+0.5"]]
-    tasks = suite.plan_tasks(chosen, {"push_search", "limit_cycle", "floquet"}, push_high_N=200.0)
+    tasks = suite.plan_tasks(chosen, {"push_search", "limit_cycle", "floquet"}, suite.EvalSettings(push_high_N=200.0))
     assert [suite.task_key(t) for t in tasks] == ["push_search/forward", "push_search/backward", "push_search/left",
                                                   "push_search/right", "floquet", "speed_vx_+0.5",
                                                   "push_forward_40N_vx_+0.5", "fixed_speed"]
-    report = suite.run_suite(_context(tmp_path), tasks, jobs=1, header={"checkpoint": "x"}, progress=False)
+    report = suite.run_suite(_context(tmp_path), tasks, header={"checkpoint": "x"}, progress=False)
     on_disk = json.loads((tmp_path / "report.json").read_text())
     assert on_disk == report and report["errors"] == {}
     for name in ("speed_vx_+0.5", "push_forward_40N_vx_+0.5", "fixed_speed"):
@@ -247,17 +282,17 @@ def test_suite_report_on_the_synthetic_walker(tmp_path):
         assert _is_png(tmp_path / figure)
 
 
-def test_suite_in_spawned_workers_and_task_errors(tmp_path):
+def test_suite_batches_by_physics_step_and_task_errors(tmp_path, synthetic):
     builtin = scenarios.builtin_scenarios()
     fine_dt = scenarios.parse_scenario(dict(builtin["speed_vy_+0.3"].to_dict(), name="odd_dt", dt=0.00025))
     tasks = suite.plan_tasks([builtin["speed_vy_+0.3"], fine_dt], set())
-    context = _context(tmp_path, make_return_map_fn=None)
-    report = suite.run_suite(context, tasks, jobs=2, progress=False)
+    report = suite.run_suite(_context(tmp_path), tasks, progress=False)
+    assert report["run"]["batches"]["scenarios"] == [1, 1]
     assert report["scenarios"]["speed_vy_+0.3"]["tracking_error"]["vy_mps"] == pytest.approx(2 * SWAY_VY / np.pi, abs=1e-3)
     # The fake asserts that the scenario's dt reached the config.
     assert report["errors"] == {} and report["scenarios"]["odd_dt"]["fell"] is False
     assert report["max_push_N"] is None and report["floquet_max_abs"] is None and report["symmetry"] is None
-    failing = suite.run_suite(_context(tmp_path / "f", simulate_fn=None, make_return_map_fn=None, model_xml="/nonexistent.xml"),
+    failing = suite.run_suite(_context(tmp_path / "f", model_xml="/nonexistent.xml"),
                               [suite.ScenarioTask(builtin["speed_vy_+0.3"])], progress=False)
     assert list(failing["errors"]) == ["speed_vy_+0.3"] and "\n" not in failing["errors"]["speed_vy_+0.3"]
 
@@ -313,6 +348,7 @@ import sys
 sys.path.insert(0, sys.argv[2])
 import test_eval_outputs as t
 from hzd_mjx.evaluate import scenarios, suite
+t.use_synthetic_walker()
 short = scenarios.constant_speed("short_walk", 0.5, 0.0, 1.0)
 report = suite.run_suite(t._context(sys.argv[1], video=True), [suite.ScenarioTask(short)], progress=False)
 print(report["scenarios"]["short_walk"].get("video"), report["scenarios"]["short_walk"].get("video_error"))
@@ -346,7 +382,7 @@ def test_video_writes_an_mp4_of_cassie(tmp_path, monkeypatch):
 
 def test_broken_gl_backend_degrades_to_a_message(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "bogus")
-    video, problem = cli._settle_gl(True)
+    video, problem = cli.settle_gl(True)
     assert video is False
     assert problem.startswith("video: no OpenGL backend works (MUJOCO_GL='bogus'") and "\n" not in problem
     assert "libegl1 libgl1 libgles2" in problem
@@ -390,6 +426,8 @@ def test_cli_missing_checkpoint_is_one_line(capsys, tmp_path, clean_gl):
     (["--push-tol-N", "500"], "--push-tol-N: must be in (0, --push-max-N = 300)"),
     (["--push-probes", "0"], "--push-probes: must be >= 1"),
     (["--tick", "numpy"], "argument --tick: invalid choice: 'numpy'"),
+    (["--tick", "jax"], "--tick jax: the floquet analysis needs --tick numba"),
+    (["--floquet-refine", "3"], "unrecognized arguments: --floquet-refine 3"),
     (["--scenario", "fixed_sped"], "scenario fixed_sped: no such file, and not a built-in scenario"),
     (["--skip", "everything"], "--skip: 'everything' is neither a selected scenario nor an analysis"),
     (["--scenario", "fixed_speed", "fixed_speed"], "two scenarios are named 'fixed_speed'"),
@@ -448,13 +486,12 @@ def test_cli_plans():
     assert [suite.task_key(t) for t in tasks] == ["fixed_speed"] and tasks[0].limit_cycle
 
 
-def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypatch):
+def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypatch, synthetic):
     trained = config_lib.to_dict(config_lib.Config())
-    monkeypatch.setattr(cli, "_load_checkpoint", lambda path: (np.arange(5.0), config_lib.from_dict(trained), {"generation": 7}))
-    monkeypatch.setattr(suite, "_simulate_fn", lambda context: fake_simulate)
+    monkeypatch.setattr(cli, "load_checkpoint", lambda path: (np.arange(5.0), config_lib.from_dict(trained), {"generation": 7}))
     out = tmp_path / "out"
     code = cli.main(["--checkpoint", str(tmp_path), "--out", str(out), "--scenario", "speed_vx_+0.5", "limit_cycle",
-                     "--no-progress", "--tick", "jax"])  # the task-by-task path, whose simulation the fake replaces
+                     "--no-progress"])
     assert code == 0, capsys.readouterr().err
     report = json.loads((out / "report.json").read_text())
     assert report["metadata"] == {"generation": 7} and report["eval"]["physics_dt_s"] == 0.0005
@@ -463,7 +500,7 @@ def test_cli_end_to_end_with_a_fake_runner(capsys, tmp_path, clean_gl, monkeypat
     assert pathlib.Path(out / "speed_vx_+0.5.csv").is_file()
 
 
-def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
+def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch, synthetic):
     from hzd_mjx.checkpoint import CheckpointManager
 
     from hzd_mjx.hzd.policy import make_policy
@@ -473,13 +510,15 @@ def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
     CheckpointManager(tmp_path / "run").save(3, None, saved, config_lib.to_dict(trained), {"best_return": 1.5})
     seen = {}
 
-    def recording_simulate(scenario, theta, config, model=None, record_qpos=False):
+    def recording_simulate(chosen, theta, config, model=None, record_qpos=False, **options):
         seen.update(theta=np.asarray(theta), env=config.env)
-        return fake_simulate(scenario, np.arange(5.0), config, model, record_qpos)
+        return fake_simulate_batch(chosen, np.arange(5.0), config, model, record_qpos)
 
-    monkeypatch.setattr(suite, "_simulate_fn", lambda context: recording_simulate)
+    from hzd_mjx.evaluate import runner
+
+    monkeypatch.setattr(runner, "simulate_batch", recording_simulate)
     code = cli.main(["--checkpoint", str(tmp_path / "run"), "--out", str(tmp_path / "out"), "--scenario", "speed_vx_+0.0",
-                     "--no-progress", "--tick", "jax"])
+                     "--no-progress"])
     assert code == 0, capsys.readouterr().err
     np.testing.assert_array_equal(seen["theta"], saved)
     assert (seen["env"].physics_dt_s, seen["env"].control_dt_s, seen["env"].model_variant) == (0.0005, 0.001, "full")
@@ -488,7 +527,7 @@ def test_cli_reads_a_real_checkpoint(capsys, tmp_path, clean_gl, monkeypatch):
     assert report["scenarios"]["speed_vx_+0.0"]["tracking_error"]["vx_mps"] == pytest.approx(BIAS_VX, abs=1e-3)
 
 
-def test_a_failed_render_keeps_the_scores(tmp_path, monkeypatch):
+def test_a_failed_render_keeps_the_scores(tmp_path, monkeypatch, synthetic):
     from hzd_mjx.evaluate import video
 
     def no_gl(*args, **kwargs):
@@ -505,37 +544,42 @@ def test_a_failed_render_keeps_the_scores(tmp_path, monkeypatch):
 def test_an_interrupted_suite_keeps_its_finished_tasks_and_resume_completes_it(capsys, tmp_path, clean_gl,
                                                                                 monkeypatch):
     """report.json holds every finished task while the suite runs (atomically rewritten); `--resume` runs only
-    what is missing. The synthetic walker stands in for the simulation; the second task 'crashes' the run."""
+    what is missing. The synthetic walker stands in for the simulation; the second batch (a scenario of
+    another physics step) 'crashes' the run."""
+    from hzd_mjx.evaluate import runner
+
     trained = config_lib.to_dict(config_lib.Config())
-    monkeypatch.setattr(cli, "_load_checkpoint", lambda path: (np.arange(5.0), config_lib.from_dict(trained), {}))
+    monkeypatch.setattr(cli, "load_checkpoint", lambda path: (np.arange(5.0), config_lib.from_dict(trained), {}))
+    fine = tmp_path / "fine.json"
+    fine.write_text(json.dumps(dict(scenarios.builtin_scenarios()["speed_vx_+1.0"].to_dict(), name="fine", dt=0.00025)))
     calls = []
 
-    def crashing_simulate(scenario, theta, config, model=None, record_qpos=False):
-        calls.append(scenario.name)
+    def crashing_simulate(chosen, theta, config, model=None, record_qpos=False, **options):
+        calls.append([s.name for s in chosen])
         if len(calls) == 2:
             raise KeyboardInterrupt  # as a Ctrl-C or a kill would end the run, mid-suite
-        return fake_simulate(scenario, theta, config, model, record_qpos)
+        return fake_simulate_batch(chosen, theta, config, model, record_qpos)
 
-    monkeypatch.setattr(suite, "_simulate_fn", lambda context: crashing_simulate)
+    monkeypatch.setattr(runner, "simulate_batch", crashing_simulate)
     out = tmp_path / "out"
-    argv = ["--checkpoint", str(tmp_path), "--out", str(out), "--scenario", "speed_vx_+0.5", "speed_vx_+1.0",
-            "--no-progress", "--tick", "jax"]
+    argv = ["--checkpoint", str(tmp_path), "--out", str(out), "--scenario", "speed_vx_+0.5", str(fine), "--no-progress"]
     with pytest.raises(KeyboardInterrupt):
         cli.main(argv)
     partial = json.loads((out / "report.json").read_text())
-    assert set(partial["scenarios"]) == {"speed_vx_+0.5"} and partial["pending"] == ["speed_vx_+1.0"]
+    assert set(partial["scenarios"]) == {"speed_vx_+0.5"} and partial["pending"] == ["fine"]
     assert (out / "speed_vx_+0.5.csv").is_file() and not list(out.glob(".*partial"))
     seen = []
-    monkeypatch.setattr(suite, "_simulate_fn", lambda context: fake_simulate_counting)
 
-    def fake_simulate_counting(scenario, theta, config, model=None, record_qpos=False):
-        seen.append(scenario.name)
-        return fake_simulate(scenario, theta, config, model, record_qpos)
+    def fake_simulate_counting(chosen, theta, config, model=None, record_qpos=False, **options):
+        seen.extend(s.name for s in chosen)
+        return fake_simulate_batch(chosen, theta, config, model, record_qpos)
+
+    monkeypatch.setattr(runner, "simulate_batch", fake_simulate_counting)
 
     assert cli.main([*argv, "--resume"]) == 0
-    assert seen == ["speed_vx_+1.0"]  # the finished scenario was not run again
+    assert seen == ["fine"]  # the finished scenario was not run again
     report = json.loads((out / "report.json").read_text())
-    assert set(report["scenarios"]) == {"speed_vx_+0.5", "speed_vx_+1.0"} and report["pending"] == []
+    assert set(report["scenarios"]) == {"speed_vx_+0.5", "fine"} and report["pending"] == []
     assert report["run"]["resumed"] == ["speed_vx_+0.5"]
     assert report["scenarios"]["speed_vx_+0.5"] == partial["scenarios"]["speed_vx_+0.5"]
     # A report of another checkpoint is not resumed.

@@ -10,7 +10,6 @@ import jax
 import numpy as np
 import pytest
 
-import mujoco
 
 from hzd_mjx import checkpoint, config as config_lib
 from hzd_mjx.evaluate import cli, runner, suite
@@ -79,27 +78,25 @@ def test_trajectory_records_schedules_and_steps(untrained):
     assert traj.phase.min() >= 0 and traj.phase.max() < 1
 
 
-def test_reduced_state_round_trip():
-    model = cassie.make_model("full")
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    qpos = data.qpos.copy()
-    qpos[3:7] = np.array([0.99, 0.05, -0.08, 0.1]) / np.linalg.norm([0.99, 0.05, -0.08, 0.1])
-    qvel = np.zeros(model.nv)
-    qvel[:6] = [0.3, -0.1, 0.05, 0.2, -0.1, 0.3]
-    x = runner.reduced_state(qpos, qvel)
-    assert x.shape == (len(runner.REDUCED_STATE),)
-    perturbed = x + 1e-3 * np.arange(1, x.size + 1)
-    qpos2, qvel2 = runner._apply_reduced(qpos, qvel, perturbed)
-    np.testing.assert_allclose(runner.reduced_state(qpos2, qvel2), perturbed, atol=1e-6)
-    np.testing.assert_allclose(qpos2[7:], qpos[7:])
-    np.testing.assert_allclose(qvel2[6:], qvel[6:])
+def test_the_stride_map_of_a_falling_gait_says_so(untrained):
+    from hzd_mjx.evaluate import stability
 
-
-def test_return_map_of_a_falling_gait_says_so(untrained):
     _, theta, config = untrained
     with pytest.raises(RuntimeError, match="fell"):
-        runner.make_return_map(theta, suite.eval_config(config), settle_s=2.0)
+        stability.walk_to_section(theta, suite.eval_config(config), settle_s=2.0)
+
+
+def test_step_begins_finds_the_right_stance_steps(untrained):
+    """`runner.step_begins` on a recording: the ticks where the controller starts a right-stance step, after
+    a given time, are those where its step start time is the tick's own."""
+    _, theta, config = untrained
+    config = suite.eval_config(config)
+    recording = runner.record_scenarios([Scenario("short", 1.0, (Command(0.0, 0.0, 0.0),))], theta, config)[0]
+    found = runner.step_begins(recording, config.env.control_dt_s, symmetry.RIGHT)
+    assert found[0] == 0 and np.all(recording.stance[found] == symmetry.RIGHT)
+    assert np.allclose(recording.t[found], recording.step_start_s[found], atol=5e-4)
+    later = runner.step_begins(recording, config.env.control_dt_s, symmetry.RIGHT, after_s=0.1)
+    assert 0 not in later and set(later) <= set(found)
 
 
 def test_model_xml_runs_on_the_reference_mjcf(untrained, tmp_path, reference_model_path):
@@ -114,7 +111,8 @@ def test_model_xml_runs_on_the_reference_mjcf(untrained, tmp_path, reference_mod
 
 @pytest.mark.slow
 def test_the_python_api_returns_the_report_without_files(untrained, tmp_path, monkeypatch):
-    """`suite.evaluate`: the numba kernel's batches by default, a report dict, no files; the JAX tick on request."""
+    """`suite.evaluate`: the numba kernel's batches by default, a report dict, no files; the JAX tick on request,
+    which refuses the Floquet analysis."""
     _, theta, config = untrained
     monkeypatch.chdir(tmp_path)
     chosen = [Scenario("walk_short", 0.6, (Command(0.0, 0.3, 0.0),)),
@@ -130,5 +128,7 @@ def test_the_python_api_returns_the_report_without_files(untrained, tmp_path, mo
     for name, entry in report["scenarios"].items():
         assert entry["fell"] == reference["scenarios"][name]["fell"]
         assert abs(entry["survived_s"] - reference["scenarios"][name]["survived_s"]) <= 0.002
+    refused = suite.evaluate(theta, config, chosen[:1], analyses={"floquet"}, tick="jax")
+    assert "numba tick" in refused["errors"]["floquet"]
     with pytest.raises(ValueError, match="unknown analyses"):
         suite.evaluate(theta, config, chosen, analyses={"floquet", "pushes"})

@@ -1,156 +1,16 @@
-"""Floquet multipliers of return maps with known answers: linear maps and two hybrid systems."""
+"""The gait's stability analysis on systems with known answers: the stride-map fit of `stability` on a known
+linear map and a forced oscillator in MuJoCo, the section chart and Newton shooting of `section_map` on a
+closed-chain oscillator, and the two estimators against each other on the shipped gait."""
 
 import numpy as np
 import pytest
 import scipy.linalg
 
-from hzd_mjx.evaluate.floquet import floquet_multipliers, jacobian, refine_fixed_point
-
-
-def _linear_map(eigen_block: np.ndarray, x_star: np.ndarray, seed: int = 0):
-    """x -> x* + A (x - x*), A similar to `eigen_block` through a random well-conditioned basis."""
-    rng = np.random.default_rng(seed)
-    basis = np.eye(len(x_star)) + 0.3 * rng.standard_normal((len(x_star), len(x_star)))
-    matrix = basis @ eigen_block @ np.linalg.inv(basis)
-    return matrix, (lambda x: x_star + matrix @ (x - x_star))
-
-
-def _sorted(values):
-    values = np.asarray(values, complex)
-    return values[np.lexsort((values.imag, values.real))]
-
-
-def test_linear_map_with_a_complex_pair():
-    r, angle = 0.8, 0.6
-    block = scipy.linalg.block_diag([[r * np.cos(angle), -r * np.sin(angle)], [r * np.sin(angle), r * np.cos(angle)]], 0.3, -0.5)
-    x_star = np.array([1.0, -2.0, 0.5, 3.0])
-    _, return_map = _linear_map(block, x_star)
-    result = floquet_multipliers(return_map, x_star, eps=1e-3)
-    expected = [r * np.exp(1j * angle), r * np.exp(-1j * angle), 0.3, -0.5]
-    np.testing.assert_allclose(_sorted(result.multipliers), _sorted(expected), atol=1e-9)
-    assert result.max_abs == pytest.approx(0.8) and result.stable
-    assert result.residual < 1e-12
-    assert np.all(np.diff(np.abs(result.multipliers)) <= 1e-12)  # sorted by decreasing magnitude
-    summary = result.to_json()
-    assert summary["floquet_max_abs"] == pytest.approx(0.8) and len(summary["multipliers"]) == 4
-
-
-def test_unstable_map_is_reported_unstable():
-    _, return_map = _linear_map(np.diag([1.2, 0.5]), np.zeros(2), seed=1)
-    result = floquet_multipliers(return_map, np.zeros(2))
-    assert result.max_abs == pytest.approx(1.2) and not result.stable
-
-
-def test_refinement_by_iteration_finds_the_fixed_point():
-    x_star = np.array([0.3, -0.7, 1.1])
-    _, return_map = _linear_map(np.diag([0.6, -0.4, 0.2]), x_star, seed=2)
-    start = x_star + np.array([0.2, -0.1, 0.3])
-    unrefined = floquet_multipliers(return_map, start)
-    assert unrefined.residual > 0.01  # not a fixed point: the residual says so
-    result = floquet_multipliers(return_map, start, refine_iters=200)
-    np.testing.assert_allclose(result.x_star, x_star, atol=1e-9)
-    assert result.residual < 1e-9
-    np.testing.assert_allclose(_sorted(result.multipliers), _sorted([0.6, -0.4, 0.2]), atol=1e-9)
-
-
-def test_per_coordinate_eps_on_a_nonlinear_map():
-    # P(x) = (x0^2, 10 sin(x1 / 10) + x0): DP = [[2 x0, 0], [1, cos(x1 / 10)]].
-    def return_map(x):
-        return np.array([x[0] ** 2, 10.0 * np.sin(x[1] / 10.0) + x[0]])
-
-    x = np.array([0.5, 1.0])
-    expected = np.array([[1.0, 0.0], [1.0, np.cos(0.1)]])
-    np.testing.assert_allclose(jacobian(return_map, x, eps=np.array([1e-4, 1e-2])), expected, atol=1e-7)
-    with pytest.raises(ValueError, match="eps"):
-        jacobian(return_map, x, eps=0.0)
-
-
-def test_a_batched_map_gives_the_same_jacobian_in_one_call():
-    calls = []
-
-    def batched_map(x):  # (2,) -> (2,) and (m, 2) -> (m, 2): the nonlinear map above, row by row
-        calls.append(x.shape)
-        points = np.atleast_2d(x)
-        images = np.stack([points[:, 0] ** 2, 10.0 * np.sin(points[:, 1] / 10.0) + points[:, 0]], axis=1)
-        return images if x.ndim == 2 else images[0]
-
-    x, eps = np.array([0.5, 1.0]), np.array([1e-4, 1e-2])
-    one_by_one = jacobian(batched_map, x, eps)
-    calls.clear()
-    np.testing.assert_array_equal(jacobian(batched_map, x, eps, batched=True), one_by_one)
-    assert calls == [(4, 2)]
-    result = floquet_multipliers(batched_map, x, eps, batched=True)
-    np.testing.assert_allclose(sorted(result.multipliers.real), sorted([1.0, np.cos(0.1)]), atol=1e-6)
-
-
-def test_map_errors_are_clear():
-    with pytest.raises(ValueError, match="shape"):
-        floquet_multipliers(lambda x: x[:1], np.zeros(2))
-    with pytest.raises(ValueError, match="non-finite"):
-        floquet_multipliers(lambda x: x * np.nan, np.ones(2))
-
-
-def _rk4(f, x, h, steps):
-    for _ in range(steps):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
-
-
-def test_time_triggered_hybrid_oscillator():
-    """A damped oscillator that runs for a fixed step time T and is then reset, x+ = R x- + r (the
-    structure of the paper's gait: a time-based phase, a leg swap at tau = 1). Sampled at the start
-    of each step, P(x) = R expm(A T) x + r, whose multipliers are eig(R expm(A T))."""
-    omega, zeta, step_time = 2 * np.pi * 1.3, 0.2, 0.35
-    A = np.array([[0.0, 1.0], [-omega**2, -2 * zeta * omega]])
-    R = np.array([[-0.9, 0.1], [0.0, -0.7]])  # a swap-like reset with loss
-    r = np.array([0.05, 0.4])
-
-    def return_map(x):
-        return R @ _rk4(lambda y: A @ y, x, step_time / 700, 700) + r
-
-    flow = scipy.linalg.expm(A * step_time)
-    x_star = np.linalg.solve(np.eye(2) - R @ flow, r)
-    result = floquet_multipliers(return_map, x_star + 0.01, eps=1e-4, refine_iters=100)
-    np.testing.assert_allclose(result.x_star, x_star, atol=1e-8)
-    np.testing.assert_allclose(_sorted(result.multipliers), _sorted(np.linalg.eigvals(R @ flow)), atol=1e-6)
-
-
-def test_state_triggered_bouncing_ball_with_a_kick():
-    """A ball under gravity bounces off the floor with restitution e and a kick c: just after impact,
-    the upward speed s maps to s' = e s + c, so the fixed point is c / (1 - e) and the multiplier e.
-    The flight is integrated numerically and the impact located by crossing detection."""
-    g, restitution, kick, h = 9.81, 0.6, 1.2, 1e-4
-
-    def return_map(state):
-        position, velocity = 0.0, float(state[0])
-        while True:
-            new_position = position + h * velocity - 0.5 * g * h * h
-            new_velocity = velocity - g * h
-            if new_position < 0.0 and new_velocity < 0.0:
-                # Exact crossing inside this step of the quadratic flight, by Newton from the chord.
-                tc = h * position / (position - new_position)
-                for _ in range(5):
-                    tc -= (position + velocity * tc - 0.5 * g * tc * tc) / (velocity - g * tc)
-                impact_velocity = velocity - g * tc
-                return np.array([restitution * abs(impact_velocity) + kick])
-            position, velocity = new_position, new_velocity
-
-    result = floquet_multipliers(return_map, np.array([2.0]), eps=1e-3, refine_iters=100)
-    assert result.x_star[0] == pytest.approx(kick / (1 - restitution), abs=1e-6)
-    assert result.multipliers[0].real == pytest.approx(restitution, abs=1e-6)
-    assert result.stable
-    _, residual = refine_fixed_point(return_map, np.array([2.0]), num_iters=0)
-    assert residual == pytest.approx(abs(restitution * 2.0 + kick - 2.0), abs=1e-6)
-
 
 def test_the_stride_map_fit_recovers_a_known_linear_map():
-    """`decay.fit_stride_map` on deviations that a known 6-d linear map (a damped rotation pair, two real
+    """`stability.fit_stride_map` on deviations that a known 6-d linear map (a damped rotation pair, two real
     modes, two fast ones) carries from stride to stride, observed through a random 10-d embedding."""
-    from hzd_mjx.evaluate import decay
+    from hzd_mjx.evaluate import stability
 
     rng = np.random.default_rng(5)
     angle = 0.6
@@ -163,38 +23,39 @@ def test_the_stride_map_fit_recovers_a_known_linear_map():
     for k in range(1, strides):
         latent[:, k] = latent[:, k - 1] @ matrix.T
     reference = rng.standard_normal((strides, 10))
-    data = decay.StrideData(reference, reference + latent @ basis.T, 0, ())
-    fit = decay.fit_stride_map(data, energy=1.0 - 1e-12, max_rank=6)
+    data = stability.StrideData(reference, reference + latent @ basis.T, 0, ())
+    fit = stability.fit_stride_map(data, energy=1.0 - 1e-12, max_rank=6)
     found = sorted(abs(complex(*m)) for m in fit["multipliers"])
     np.testing.assert_allclose(found, sorted(np.abs(np.linalg.eigvals(matrix))), atol=1e-6)
     assert fit["max_abs"] == pytest.approx(0.86, abs=1e-6) and fit["fit_residual"] < 1e-8
-    measured = decay.decay_factor(data)["factor_per_stride"]
+    measured = stability.decay_factor(data)["factor_per_stride"]
     assert 0.7 < measured < 0.9  # the slowest mode's 0.86 dominates the norm's decay
 
 
 # How far one push seed's stride-map fit lies from another's: over five seeds of 16 pushes at 0.5 m/s the fits
-# of the policy shipped before the recipe spread over 0.768-0.834 (benchmarks/RESULTS.md, floquet_decay.py).
+# of the policy shipped before the recipe spread over 0.768-0.834 (benchmarks/RESULTS.md, floquet_stability.py).
 FIT_SPREAD = 0.07
 
 
 @pytest.mark.slow
 def test_the_shipped_gaits_full_state_multiplier_agrees_with_the_stride_map_measured_from_pushes():
-    """Issue 25 on the shipped policy at 0.5 m/s: the full-state finite-difference map (chart on the constraint
+    """The shipped policy at 0.5 m/s: the full-state finite-difference map (chart on the constraint
     manifold, fixed point within tolerance) and the stride map fitted to 8 small pushes (10-20 N, 0.1 s) give
     the same largest |multiplier| to within FIT_SPREAD, below 1 (stable), and the pushes' deviations shrink."""
     import pathlib
 
     from hzd_mjx import checkpoint, config as config_lib
-    from hzd_mjx.evaluate import decay, section_map, suite
+    from hzd_mjx.evaluate import stability, suite
 
     shipped = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "cassie_walk"
     theta, config_dict, _ = checkpoint.load_params(shipped)
     config = suite.eval_config(config_lib.from_dict(config_dict))
-    analysis = section_map.gait_floquet(np.asarray(theta), config, speed=0.5, check_steps=False)
-    assert analysis["converged"] and analysis["residual"] < section_map.RESIDUAL_TOL, analysis["residual"]
-    data = decay.record_strides(np.asarray(theta), config, num_runs=8, speed=0.5, num_strides=10)
+    analysis = stability.gait_floquet(np.asarray(theta), config, speed=0.5,
+                                      settings=stability.FloquetSettings(check_steps=False))
+    assert analysis["converged"] and analysis["residual"] < stability.RESIDUAL_TOL, analysis["residual"]
+    data = stability.record_strides(np.asarray(theta), config, stability.StrideExperiment(num_runs=8, num_strides=10))
     assert not np.isnan(data.pushed).any()
-    fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)["factor_per_stride"]
+    fit, measured = stability.fit_stride_map(data), stability.decay_factor(data)["factor_per_stride"]
     assert analysis["max_abs"] < 1.0 and fit["max_abs"] < 1.0 and measured < 1.0
     assert abs(analysis["max_abs"] - fit["max_abs"]) < FIT_SPREAD, (analysis["max_abs"], fit["max_abs"])
 
@@ -203,10 +64,10 @@ def test_the_stride_map_fit_on_a_forced_damped_oscillator_simulated_in_mujoco():
     """Validation in MuJoCo: a mass on a spring and damper (a slide joint's stiffness and damping), forced by
     F cos(w t); its stroboscopic map at the forcing period T has the multipliers exp(lambda T) of
     lambda = -c / 2m +- i sqrt(k/m - (c / 2m)^2). Runs from perturbed starts, sampled once a period, fitted as
-    the walking gait's strides are (`decay.fit_stride_map`)."""
+    the walking gait's strides are (`stability.fit_stride_map`)."""
     import mujoco
 
-    from hzd_mjx.evaluate import decay
+    from hzd_mjx.evaluate import stability
 
     mass, stiffness, damping, force, omega, dt = 1.0, 40.0, 0.6, 2.0, 5.0, 1e-4
     xml = f"""<mujoco><option timestep="{dt}" integrator="RK4" gravity="0 0 0"/>
@@ -231,7 +92,7 @@ def test_the_stride_map_fit_on_a_forced_damped_oscillator_simulated_in_mujoco():
 
     reference = strides(0.0, 0.0, 6)
     pushed = np.stack([strides(*rng.normal(0, 0.05, 2), 6) for _ in range(4)])
-    fit = decay.fit_stride_map(decay.StrideData(reference, pushed, 0, ()), energy=1.0 - 1e-12, max_rank=2)
+    fit = stability.fit_stride_map(stability.StrideData(reference, pushed, 0, ()), energy=1.0 - 1e-12, max_rank=2)
     rate = damping / (2 * mass)
     frequency = np.sqrt(stiffness / mass - rate ** 2)
     expected = np.exp((-rate + 1j * frequency) * period)

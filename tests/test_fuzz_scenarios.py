@@ -139,7 +139,7 @@ def test_cli_numbers_are_accepted_or_refused_in_one_line(flags):
         return
     assert all(math.isfinite(float(v)) for v in (args.csv_hz, args.push_max_N, args.push_tol_N, args.floquet_eps))
     assert args.csv_hz >= 100 and 0 < args.push_tol_N < args.push_max_N and args.floquet_eps > 0
-    assert args.floquet_refine >= 0 and args.push_probes >= 1 and (args.jobs is None or args.jobs >= 1)
+    assert args.push_probes >= 1 and (args.jobs is None or args.jobs >= 1)
 
 
 @pytest.mark.parametrize("argv, flag", [(["--csv-hz", "nan"], "--csv-hz"), (["--push-max-N", "inf"], "--push-max-N"),

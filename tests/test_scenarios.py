@@ -2,11 +2,10 @@
 
 import json
 
-import numpy as np
 import pytest
 
 from hzd_mjx.evaluate import scenarios
-from hzd_mjx.evaluate.scenarios import ScenarioError, load_scenario, make_schedules, parse_scenario
+from hzd_mjx.evaluate.scenarios import ScenarioError, load_scenario, parse_scenario
 
 
 def _valid() -> dict:
@@ -147,25 +146,3 @@ def test_unreadable_inputs(tmp_path):
         load_scenario(tmp_path / "absent.json")
     with pytest.raises(ScenarioError, match="no such file"):
         load_scenario("fixed_sped")
-
-
-def test_schedules_piecewise_constant_commands_and_pushes():
-    data = _valid()
-    data["pushes"].append({"t": 2.05, "duration_s": 0.1, "force_N": [0.0, 10.0, 0.0]})
-    scenario = parse_scenario(data)
-    sched = make_schedules(scenario, 0.001)
-    assert sched.t.shape == (10000,) and sched.cmd.shape == (10000, 2) and sched.force.shape == (10000, 3)
-    np.testing.assert_allclose(sched.t[:3], [0.0, 0.001, 0.002])
-    assert tuple(sched.cmd[3999]) == (0.5, 0.0) and tuple(sched.cmd[4000]) == (1.0, -0.1)
-    assert tuple(sched.cmd[-1]) == (1.0, -0.1)
-    pushing_x = np.flatnonzero(sched.force[:, 0])
-    assert pushing_x[0] == 2000 and pushing_x[-1] == 2099 and len(pushing_x) == 100
-    assert np.all(sched.force[pushing_x, 0] == 25.0)
-    pushing_y = np.flatnonzero(sched.force[:, 1])
-    assert pushing_y[0] == 2050 and len(pushing_y) == 100
-    # Overlapping pushes add up.
-    np.testing.assert_array_equal(sched.force[2060], [25.0, 10.0, 0.0])
-    fine = make_schedules(scenario, 0.0005)
-    assert len(fine.t) == 20000 and np.count_nonzero(fine.force[:, 0]) == 200
-    with pytest.raises(ValueError):
-        make_schedules(scenario, 0.0)

@@ -14,8 +14,8 @@ floor friction, joint damping, motor strength), each run with its own control la
 (`evaluate.robustness.EVAL_RANDOMIZE`), drawn from --randomize-seed, on the numba tick: report.json's
 "randomized" section and randomized/<scenario>.png.
 Evaluation always runs at the paper's rates (physics 0.0005 s, control 0.001 s) on the full
-collision model, by default on the numba kernel that trains, in batches (--tick jax: the JAX
-reference tick, task by task). Exit status: 0 done, 1 some task failed (see report.json "errors"),
+collision model, in batches, by default on the numba kernel that trains (--tick jax: the JAX
+reference tick; it has no floquet analysis). Exit status: 0 done, 1 some task failed (see report.json "errors"),
 2 bad input.
 
 This module imports neither MuJoCo nor JAX at import time: the OpenGL backend (MUJOCO_GL) must be
@@ -56,10 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="evaluate on this Cassie MJCF (Agility's names) instead of the project's full model")
     parser.add_argument("--video", action="store_true", help="also render one MP4 per scenario (MUJOCO_GL=egl)")
     parser.add_argument("--jobs", type=int, default=None,
-                        help="numba tick: threads of the batches (default: all cores); jax tick: worker processes (default 1)")
+                        help="numba tick: threads of the batches (default: all cores)")
     parser.add_argument("--tick", choices=("numba", "jax"), default="numba",
-                        help="the controller's implementation: numba, the kernel that trains, batched (default), "
-                             "or jax, the reference, one scenario at a time")
+                        help="the controller's implementation: numba, the kernel that trains (default), "
+                             "or jax, the reference (no floquet analysis)")
     parser.add_argument("--randomize", type=int, default=0, metavar="N",
                         help="also run each selected scenario on N randomized models (numba tick; default 0: none)")
     parser.add_argument("--randomize-seed", type=int, default=0, metavar="S",
@@ -71,7 +71,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
     parser.add_argument("--floquet-eps", type=float, default=2e-3,
                         help="finite-difference step of the stride map (rad, m; x10 for velocities; default 2e-3)")
-    parser.add_argument("--floquet-refine", type=int, default=0, help="fixed-point iterations before differentiating (default 0)")
     parser.add_argument("--resume", action="store_true",
                         help="complete an interrupted evaluation in --out: keep the tasks its report.json finished")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -104,8 +103,6 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--push-tol-N: must be in (0, --push-max-N = {args.push_max_N:g}), got {args.push_tol_N:g}")
     if args.floquet_eps <= 0:
         raise UsageError(f"--floquet-eps: must be > 0, got {args.floquet_eps:g}")
-    if args.floquet_refine < 0:
-        raise UsageError(f"--floquet-refine: must be >= 0, got {args.floquet_refine}")
 
 
 def resolve_plan(names: list[str] | None, skip: list[str], quick: bool) -> tuple[list[scenarios_lib.Scenario], set[str]]:
@@ -139,7 +136,7 @@ def resolve_plan(names: list[str] | None, skip: list[str], quick: bool) -> tuple
     return selected, analyses
 
 
-def _settle_gl(video: bool) -> tuple[bool, str | None]:
+def settle_gl(video: bool) -> tuple[bool, str | None]:
     """Chooses MUJOCO_GL before mujoco is imported: egl when rendering (unless set), else no GL.
     Returns (render videos?, the reason when they cannot be rendered)."""
     if not video:
@@ -180,7 +177,7 @@ def _check_model_xml(path: str) -> None:
         raise UsageError(f"--model-xml {path}: cannot add the PD servos: {reason}") from None
 
 
-def _load_checkpoint(path: str):
+def load_checkpoint(path: str):
     """(theta, config, metadata) via hzd_mjx.checkpoint; UsageError with one line on failure."""
     from hzd_mjx import config as config_lib
 
@@ -226,50 +223,31 @@ def _list_builtins() -> None:
     print("analyses: " + ", ".join(ANALYSES) + f" (--quick skips {', '.join(SLOW_ANALYSES)})")
 
 
-def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        if args.list:
-            _list_builtins()
-            return 0
-        check_args(args)
-        if not args.checkpoint:
-            raise UsageError("--checkpoint PATH is required (see --help)")
-        if not args.out:
-            raise UsageError("--out DIR is required (see --help)")
-        selected, analyses = resolve_plan(args.scenario, args.skip, args.quick)
-        if not pathlib.Path(args.checkpoint).exists():
-            raise UsageError(f"--checkpoint: no such file or directory: {args.checkpoint}")
-        out = pathlib.Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"--out: exists and is not a directory: {out}")
-        check_writable_dir(out, "--out")
-        previous = _previous_report(out, args.checkpoint) if args.resume else None
-        video, video_problem = _settle_gl(args.video)
-        if video_problem:
-            print(f"{video_problem}; continuing without video", file=sys.stderr)
-        if args.model_xml:
-            _check_model_xml(args.model_xml)
-        theta, config, metadata = _load_checkpoint(args.checkpoint)
-    except (UsageError, scenarios_lib.ScenarioError) as error:
-        print(f"evaluate: error: {error}", file=sys.stderr)
-        return 2
+def _check_inputs(args: argparse.Namespace) -> tuple[list[scenarios_lib.Scenario], set[str]]:
+    """The plan (scenarios, analyses) of valid arguments, with the checkpoint and --out checked; raises
+    UsageError or ScenarioError."""
+    check_args(args)
+    if not args.checkpoint:
+        raise UsageError("--checkpoint PATH is required (see --help)")
+    if not args.out:
+        raise UsageError("--out DIR is required (see --help)")
+    selected, analyses = resolve_plan(args.scenario, args.skip, args.quick)
+    if "floquet" in analyses and args.tick != "numba":
+        raise UsageError("--tick jax: the floquet analysis needs --tick numba (leave it out with --skip floquet or --quick)")
+    if not pathlib.Path(args.checkpoint).exists():
+        raise UsageError(f"--checkpoint: no such file or directory: {args.checkpoint}")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: exists and is not a directory: {out}")
+    check_writable_dir(out, "--out")
+    return selected, analyses
 
-    import numpy as np
 
-    from hzd_mjx import config as config_lib
-    from hzd_mjx.evaluate import robustness, suite
+def _header(args: argparse.Namespace, config, metadata: dict, analyses: set[str], video_problem: str | None) -> dict:
+    """report.json's entries before the results: the checkpoint, its metadata, how the evaluation ran."""
+    from hzd_mjx.evaluate import robustness
 
-    config = suite.eval_config(config)
-    out.mkdir(parents=True, exist_ok=True)
-    config_lib.save_config(config, out / "eval_config.yaml")
-    context = suite.EvalContext(theta=np.asarray(theta), config=config, out_dir=str(out),
-                                model_xml=str(pathlib.Path(args.model_xml).resolve()) if args.model_xml else None,
-                                csv_hz=args.csv_hz, video=video, tick=args.tick,
-                                num_threads=(args.jobs or 0) if args.tick == "numba" else 0, push_probes=args.push_probes)
-    tasks = suite.plan_tasks(selected, analyses, args.push_max_N, args.push_tol_N, args.floquet_eps, args.floquet_refine,
-                             args.randomize, args.randomize_seed)
-    header = {
+    return {
         "checkpoint": str(args.checkpoint),
         "metadata": metadata,
         "eval": {"physics_dt_s": config.env.physics_dt_s, "control_dt_s": config.env.control_dt_s,
@@ -281,10 +259,51 @@ def main(argv: list[str] | None = None) -> int:
         "skipped": sorted((set(args.skip) | (set(SLOW_ANALYSES) if args.quick else set())) & set(ANALYSES)),
         "video_problem": video_problem,
     }
-    jobs = 1 if args.tick == "numba" else (args.jobs or 1)  # numba: --jobs are the batches' threads
+
+
+def _run(args: argparse.Namespace, plan: tuple[list, set[str]], loaded: tuple, previous: dict | None,
+         video: tuple[bool, str | None]) -> int:
+    """Runs the checked plan and writes --out: 0 done, 1 some task failed."""
+    import numpy as np
+
+    from hzd_mjx import config as config_lib
+    from hzd_mjx.evaluate import suite
+
+    (selected, analyses), (theta, config, metadata), out = plan, loaded, pathlib.Path(args.out)
+    config = suite.eval_config(config)
+    out.mkdir(parents=True, exist_ok=True)
+    config_lib.save_config(config, out / "eval_config.yaml")
+    model_xml = str(pathlib.Path(args.model_xml).resolve()) if args.model_xml else None
+    context = suite.EvalContext(theta=np.asarray(theta), config=config, out_dir=str(out), model_xml=model_xml,
+                                csv_hz=args.csv_hz, video=video[0], tick=args.tick,
+                                num_threads=(args.jobs or 0) if args.tick == "numba" else 0, push_probes=args.push_probes)
+    settings = suite.EvalSettings(model_xml=model_xml, push_high_N=args.push_max_N, push_tol_N=args.push_tol_N,
+                                  push_probes=args.push_probes, floquet_eps=args.floquet_eps)
+    tasks = suite.plan_tasks(selected, analyses, settings, args.randomize, args.randomize_seed)
     done = suite.reusable_results(tasks, suite.finished_results(previous)) if previous else None
     if done:
         print(f"evaluate: --resume keeps {len(done)} finished task(s) of {out / 'report.json'}", file=sys.stderr)
-    report = suite.run_suite(context, tasks, jobs, header, progress=not args.no_progress, done=done)
+    header = _header(args, config, metadata, analyses, video[1])
+    report = suite.run_suite(context, tasks, header, progress=not args.no_progress, done=done)
     print(f"evaluate: wrote {out / 'report.json'}", file=sys.stderr)
     return 1 if report["errors"] else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if args.list:
+            _list_builtins()
+            return 0
+        plan = _check_inputs(args)
+        previous = _previous_report(pathlib.Path(args.out), args.checkpoint) if args.resume else None
+        video = settle_gl(args.video)
+        if video[1]:
+            print(f"{video[1]}; continuing without video", file=sys.stderr)
+        if args.model_xml:
+            _check_model_xml(args.model_xml)
+        loaded = load_checkpoint(args.checkpoint)
+    except (UsageError, scenarios_lib.ScenarioError) as error:
+        print(f"evaluate: error: {error}", file=sys.stderr)
+        return 2
+    return _run(args, plan, loaded, previous, video)

@@ -1,14 +1,12 @@
 """An evaluation plan: the context every task needs (`EvalContext`), the task types (`ScenarioTask`,
-`PushSearchTask`, `FloquetTask`, `RandomizedTask`), the key of each task's result in the report (`task_key`)
-and the plan of a selection of scenarios and analyses (`plan_tasks`). The context and the tasks are frozen and picklable:
-they travel to the worker processes of `hzd_mjx.evaluate.suite`, which runs the tasks and re-exports every
-name here.
+`PushSearchTask`, `FloquetTask`, `RandomizedTask`), the analyses' settings (`EvalSettings`), the key of each
+task's result in the report (`task_key`) and the plan of a selection of scenarios and analyses (`plan_tasks`).
+`hzd_mjx.evaluate.suite` runs the tasks and re-exports every name here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 import numpy as np
 
@@ -22,7 +20,7 @@ PUSH_SEARCH_SPEED = 0.5  # m/s
 
 @dataclasses.dataclass(frozen=True)
 class EvalContext:
-    """What every task needs; picklable (it travels to worker processes)."""
+    """What every task needs: the policy, the evaluation config, where the files go and how the tasks run."""
 
     theta: np.ndarray  # (P,) policy parameters
     config: config_lib.Config  # the evaluation config (see `suite.eval_config`)
@@ -30,13 +28,20 @@ class EvalContext:
     model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
     csv_hz: float = 200.0
     video: bool = False
-    tick: str = "numba"  # runner.TICKS: the kernel that trains, batched, or the JAX reference, task by task
+    tick: str = "numba"  # runner.TICKS: the kernel that trains, or the JAX reference (no Floquet analysis)
     num_threads: int = 0  # numba tick: threads of the batches (0: all cores)
     push_probes: int = 4  # forces probed per direction and round of the push search (`max_survivable_forces`)
-    # simulate_fn(scenario, theta, config, model=None, record_qpos=False) -> Trajectory
-    simulate_fn: Callable | None = None
-    # make_return_map_fn(theta, config, model=None, speed=0.5) -> (x_star (n,), return_map_fn)
-    make_return_map_fn: Callable | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """The analyses' numbers and the model: what `plan_tasks` and `suite.evaluate` take beyond the selection."""
+
+    model_xml: str | None = None  # a Cassie MJCF with Agility's names; None: the project's full model
+    push_high_N: float = 300.0  # upper end of the push search
+    push_tol_N: float = 1.0  # push search resolution
+    push_probes: int = 4  # forces probed per direction and round of the push search
+    floquet_eps: float = 2e-3  # finite-difference step of the stride map (rad, m; x10 for velocities)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,9 +69,8 @@ class PushSearchTask:
 
 @dataclasses.dataclass(frozen=True)
 class FloquetTask:
-    eps: float = 2e-3
-    refine_iters: int = 0
-    speed: float = 0.5
+    eps: float = 2e-3  # finite-difference step of the stride map (`stability.FloquetSettings.eps`)
+    speed: float = 0.5  # m/s, the speed of the step check and of the report's headline multipliers
 
 
 def task_key(task) -> str:
@@ -79,17 +83,18 @@ def task_key(task) -> str:
     return "floquet"
 
 
-def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], push_high_N: float = 300.0,
-               push_tol_N: float = 1.0, floquet_eps: float = 2e-3, floquet_refine: int = 0,
+def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], settings: EvalSettings = EvalSettings(),
                randomize_models: int = 0, randomize_seed: int = 0) -> list:
-    """Slowest first (push searches, then Floquet, then scenarios, then each selected scenario on
-    randomize_models randomized models when > 0), so parallel workers end together. The limit-cycle analysis
-    runs on the fixed-speed scenario, added if not selected."""
+    """The tasks of the selected scenarios and analyses (a subset of scenarios.ANALYSES), slowest first: push
+    searches, then Floquet, then scenarios, then each selected scenario on randomize_models randomized models
+    when > 0 (drawn from randomize_seed). The limit-cycle analysis runs on the fixed-speed scenario, added if
+    not selected."""
     tasks: list = []
     if "push_search" in analyses:
-        tasks += [PushSearchTask(direction, 0.0, push_high_N, push_tol_N) for direction in scenarios.PUSH_DIRECTIONS]
+        tasks += [PushSearchTask(direction, 0.0, settings.push_high_N, settings.push_tol_N)
+                  for direction in scenarios.PUSH_DIRECTIONS]
     if "floquet" in analyses:
-        tasks.append(FloquetTask(floquet_eps, floquet_refine, PUSH_SEARCH_SPEED))
+        tasks.append(FloquetTask(settings.floquet_eps, PUSH_SEARCH_SPEED))
     chosen = list(selected_scenarios)
     if "limit_cycle" in analyses and LIMIT_CYCLE_SCENARIO not in [s.name for s in chosen]:
         chosen.append(scenarios.builtin_scenarios()[LIMIT_CYCLE_SCENARIO])

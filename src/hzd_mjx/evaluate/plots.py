@@ -11,7 +11,6 @@ import pathlib
 import numpy as np
 
 from hzd_mjx.evaluate import metrics
-from hzd_mjx.evaluate.floquet import FloquetResult
 from hzd_mjx.evaluate.trajectory import Trajectory
 
 _LEFT, _RIGHT = "tab:blue", "tab:red"
@@ -142,11 +141,6 @@ def plot_survival_vs_values(values: list[dict], survived: list[bool], path: str 
     if title:
         figure.suptitle(f"{title}: {int(outcome.sum())} of {len(outcome)} walked")
     return _save(figure, path)
-
-
-def plot_floquet(result: FloquetResult, path: str | pathlib.Path) -> pathlib.Path:
-    """Floquet multipliers in the complex plane with the unit circle."""
-    return plot_multipliers({None: [[z.real, z.imag] for z in result.multipliers]}, path)
 
 
 def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> pathlib.Path:

@@ -30,18 +30,15 @@ def describe_result(key: str, result: dict) -> str:
         return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
     if "max_force_N" in result:
         return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
-    if result.get("method") == "full_state":
-        parts = []
-        for speed, entry in result["speeds"].items():
-            if "max_abs" in entry:
-                check = ("" if "step_converged" not in entry else
-                         ", eps check " + ("ok" if entry["step_converged"] else "NOT converged"))
-                parts.append(f"{speed} m/s {entry['max_abs']:.3f} (residual {entry['residual']:.1e}{check})")
-            else:
-                parts.append(f"{speed} m/s: {entry.get('refused') or entry.get('error')}")
-        line = f"{key}: max |multiplier| (full state, finite differences) " + "; ".join(parts)
-    else:
-        line = f"{key}: max |multiplier| {result['floquet_max_abs']:.3f} (pelvis map, finite differences)"
+    parts = []
+    for speed, entry in result["speeds"].items():
+        if "max_abs" in entry:
+            check = ("" if "step_converged" not in entry else
+                     ", eps check " + ("ok" if entry["step_converged"] else "NOT converged"))
+            parts.append(f"{speed} m/s {entry['max_abs']:.3f} (residual {entry['residual']:.1e}{check})")
+        else:
+            parts.append(f"{speed} m/s: {entry.get('refused') or entry.get('error')}")
+    line = f"{key}: max |multiplier| (full state, finite differences) " + "; ".join(parts)
     for speed, check in (result.get("data_driven") or {}).items():
         line += (f"; {speed} m/s from pushes: {check['max_abs']:.3f}, measured decay {check['measured_decay_per_stride']:.3f}"
                  f" a stride" if "error" not in check and check["measured_decay_per_stride"] is not None

@@ -1,4 +1,4 @@
-"""Robustness to the model (`python -m hzd_mjx.evaluate --randomize N`, issue 28): each scenario on N randomized
+"""Robustness to the model (`python -m hzd_mjx.evaluate --randomize N`): each scenario on N randomized
 copies of the evaluation model, drawn from `EVAL_RANDOMIZE` (`robot.randomize`), each run with its own control
 latency and observation noise (`run_draws`), on the numba tick.
 
@@ -100,7 +100,7 @@ def run_randomized(context: EvalContext, tasks: list[RandomizedTask], config, no
     if context.tick != "numba":
         raise ValueError("randomized evaluation runs on the numba tick (the jax tick steps one model)")
     from hzd_mjx.backends import common
-    from hzd_mjx.evaluate.runner import simulate_batch
+    from hzd_mjx.evaluate import runner
 
     nominal = nominal if nominal is not None else common.make_training_model(config)
     env = config.env
@@ -110,7 +110,7 @@ def run_randomized(context: EvalContext, tasks: list[RandomizedTask], config, no
     trajectories: list[Trajectory] = []
     for start in range(0, len(runs), MAX_BATCH):
         batch = runs[start:start + MAX_BATCH]
-        trajectories += simulate_batch([t.scenario for t, _, _ in batch], context.theta, config, nominal,
+        trajectories += runner.simulate_batch([t.scenario for t, _, _ in batch], context.theta, config, nominal,
                                        num_threads=context.num_threads, models=[e.model for _, e, _ in batch],
                                        episode_values=[d[1] for _, _, d in batch])
     results, offset = {}, 0

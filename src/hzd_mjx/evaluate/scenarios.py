@@ -18,7 +18,7 @@ A scenario file is JSON:
 
 Unknown fields, missing fields, wrong types and bad values fail with `ScenarioError`, a one-line
 message naming the file and the field. `load_scenario` also accepts the name of a built-in scenario
-(`builtin_scenarios()`), and `make_schedules` samples a scenario at control ticks.
+(`builtin_scenarios()`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ import pathlib
 import re
 from typing import Any
 
-import numpy as np
 
 PAPER_PHYSICS_DT_S = 0.0005  # 2 kHz physics and PD
 PAPER_CONTROL_DT_S = 0.001  # 1 kHz controller
@@ -259,38 +258,6 @@ def push_search_scenario(direction: str, force_N: float, vx: float = 0.5, durati
     return push_test(f"push_search_{direction}_{force_N:.1f}N", vx, (ux * force_N, uy * force_N, 0.0), duration_s)
 
 
-# ---------------------------------------------------------------------------------------------
-# Sampling at control ticks.
-
-
-@dataclasses.dataclass(frozen=True)
-class Schedules:
-    """A scenario sampled at ticks t_k = k * dt, k = 0 .. T-1."""
-
-    t: np.ndarray  # (T,) s
-    cmd: np.ndarray  # (T, 2) commanded vx, vy, m/s
-    force: np.ndarray  # (T, 3) pelvis force, world frame, N
-
-
 def num_ticks(duration_s: float, dt: float) -> int:
+    """The ticks of `dt` seconds in duration_s (robust to floating-point noise)."""
     return int(math.floor(duration_s / dt + _TIME_TOL))
-
-
-def _first_tick(t: float, dt: float) -> int:
-    """Index of the first tick at or after time t (robust to floating-point noise)."""
-    return int(math.ceil(t / dt - 1e-6))
-
-
-def make_schedules(scenario: Scenario, dt: float = PAPER_CONTROL_DT_S) -> Schedules:
-    """The command and the push force at every tick of `dt` seconds over the scenario."""
-    if dt <= 0:
-        raise ValueError(f"make_schedules: dt must be > 0, got {dt}")
-    count = num_ticks(scenario.duration_s, dt)
-    t = np.arange(count) * dt
-    cmd = np.zeros((count, 2))
-    for command in scenario.commands:
-        cmd[_first_tick(command.t, dt):] = (command.vx, command.vy)
-    force = np.zeros((count, 3))
-    for push in scenario.pushes:
-        force[_first_tick(push.t, dt):_first_tick(push.t + push.duration_s, dt)] += push.force_N
-    return Schedules(t, cmd, force)

@@ -1,4 +1,4 @@
-"""The gait's stride map on the full state: coordinates on the constraint manifold, Newton shooting, Floquet.
+"""The gait's stride map on the full state: coordinates on the constraint manifold and Newton shooting.
 
 The state at a Poincare section (the start of a right-stance step: the controller's steps are time-triggered,
 so one stride is 2 step times of control ticks) is the whole of what the next stride depends on: every qpos
@@ -40,7 +40,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from hzd_mjx.kernel.state import FLOAT, F, I
+from hzd_mjx.kernel.state import FLOAT, F
 
 # The controller's continuous memory at a section: fields of the kernel's float state (`kernel.state.FLOAT`).
 MEMORY_FIELDS = ("step_start_q", "step_mirror_q", "velocity_sum", "error_sum", "avg_velocity", "avg_error",
@@ -346,117 +346,3 @@ def step_check(return_map: BatchedMap, z: np.ndarray, steps: np.ndarray, jacobia
     return {"factors": [1.0, *factors], "max_abs": largest, "max_abs_spread": max(abs(x - largest[0]) for x in largest),
             "leading": [[[float(x.real), float(x.imag)] for x in v[:num_compared]] for v in rows],
             "max_difference": worst}
-
-
-# ---------------------------------------------------------------------------------------------
-# The gait's analysis.
-
-RESIDUAL_TOL = 1e-2  # |P(z*) - z*| (infinity norm, chart units) above which no multipliers are reported
-STEP_TOL = 0.02  # the largest |multiplier| at eps / 3 and 3 eps within this of that at eps: converged in the step
-SECTION_PHASE = 0.3  # tau of the right-stance step at the section: mid single support, away from touchdowns
-VELOCITY_STEP_SCALE = 10.0  # velocity coordinates' steps: eps x this (m/s, rad/s against m, rad)
-
-
-def dof_labels(model: mujoco.MjModel) -> list[str]:
-    """(nv,) a name per degree of freedom: the free joint's as base_x, _y, _z, _rx, _ry, _rz (body frame)."""
-    labels = []
-    for dof in range(model.nv):
-        joint = int(model.dof_jntid[dof])
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint) or f"joint{joint}"
-        if model.jnt_type[joint] == mujoco.mjtJoint.mjJNT_FREE:
-            name = f"base_{('x', 'y', 'z', 'rx', 'ry', 'rz')[dof - model.jnt_dofadr[joint]]}"
-        labels.append(name)
-    return labels
-
-
-def describe_mode(chart: SectionChart, vector: np.ndarray, count: int = 5) -> list[dict]:
-    """The `count` largest components of a chart vector (an eigenvector), in the model's own coordinates:
-    'q:<dof>' configuration, 'v:<dof>' velocity, 'memory:<field>[i]', each with its share of the norm."""
-    kq, kv, _ = chart.sizes
-    vector = np.asarray(vector)
-    parts = np.concatenate([np.abs(chart.position_basis @ vector[:kq]), np.abs(chart.velocity_basis @ vector[kq:kq + kv]),
-                            np.abs(vector[kq + kv:])])
-    dofs = dof_labels(chart.model)
-    names = [f"q:{d}" for d in dofs] + [f"v:{d}" for d in dofs] + [f"memory:{n}" for n in chart.labels()[kq + kv:]]
-    total = float(np.linalg.norm(parts)) or 1.0
-    order = np.argsort(-parts, kind="stable")[:count]
-    return [{"coordinate": names[i], "share": round(float(parts[i] / total), 4)} for i in order]
-
-
-def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, chart: SectionChart, start,
-              period_ticks: int, num_threads: int = 0) -> BatchedMap:
-    """The stride map in `chart`'s coordinates as a batched function (m, k) -> (m, k): one numba batch of m
-    simulations, each one stride from its section state. Raises RuntimeError if a perturbed stride falls."""
-    from hzd_mjx.evaluate import runner
-
-    def return_map(points: np.ndarray) -> np.ndarray:
-        states = [chart.state(z) for z in np.atleast_2d(points)]
-        rows = start.rows(np.zeros(len(states), int))
-        rows = dataclasses.replace(rows, qpos=np.stack([s[0] for s in states]), qvel=np.stack([s[1] for s in states]),
-                                   fs=np.stack([s[2] for s in states]))
-        run = runner.run_from(theta, config, model, speed, rows, period_ticks, num_threads)
-        if not np.all(run.end.ist[:, I.alive] != 0) or np.any(run.result.diverged):
-            raise RuntimeError(f"return map: a perturbed stride fell at {speed} m/s")
-        return np.stack([chart.coordinates(q, v, f) for q, v, f in zip(run.end.qpos, run.end.qvel, run.end.fs)])
-
-    return return_map
-
-
-def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None, speed: float = 0.5,
-                 eps: float = 2e-3, settle_s: float = 10.0, phase: float = SECTION_PHASE, tol: float = RESIDUAL_TOL,
-                 step_tol: float = STEP_TOL, num_threads: int = 0, check_steps: bool = True, settle_strides: int = 40) -> dict:
-    """Floquet multipliers of the full-state stride map at `speed` m/s (config: an evaluation config).
-
-    Walks to a section (`runner.walk_to_section`), then on stride by stride (at most settle_strides) until a
-    stride moves the state by at most tol, builds the chart there, finds the fixed point by Newton
-    shooting (`newton_fixed_point`, steps eps for positions and memory, eps x VELOCITY_STEP_SCALE for
-    velocities), and (check_steps) checks the multipliers at eps / 3 and 3 eps (`step_check`). Returns a JSON-ready dict:
-    speed, dimension (kq, kv, km), residual, residual_history, converged; with a converged fixed point also
-    multipliers ([[re, im], ...] by decreasing magnitude), max_abs, stable, step_check, step_converged, and
-    the dominant mode's largest components (`describe_mode`); otherwise `refused` saying why.
-    """
-    from hzd_mjx.evaluate import runner
-
-    if model is None:
-        from hzd_mjx.backends import common
-
-        model = common.make_training_model(config)
-    start, period_ticks = runner.walk_to_section(theta, config, model, speed, settle_s, num_threads, phase)
-    # Then stride by stride (up to settle_strides more) until one stride moves the state by at most tol: a
-    # slowly settling gait (a multiplier near 1) is still far from its cycle after settle_s.
-    for settled in range(settle_strides + 1):
-        chart = SectionChart(model, start.qpos[0], start.qvel[0], start.fs[0])
-        if settled == settle_strides:
-            break
-        after = runner.run_from(theta, config, model, speed, start, period_ticks, num_threads).end
-        if np.max(np.abs(chart.coordinates(after.qpos[0], after.qvel[0], after.fs[0]))) <= tol:
-            break
-        start = after
-    kq, kv, km = chart.sizes
-    steps = np.concatenate([np.full(kq, eps), np.full(kv, eps * VELOCITY_STEP_SCALE), np.full(km, eps)])
-    return_map = chart_map(theta, config, model, speed, chart, start, period_ticks, num_threads)
-    shot = newton_fixed_point(return_map, np.zeros(chart.dimension), steps, tol)
-    out = {"speed": speed, "eps": eps, "dimension": [kq, kv, km], "num_contacts": len(chart.contacts),
-           "settle_strides": settled,
-           "residual": shot.residual, "residual_history": list(shot.history), "residual_tol": tol,
-           "converged": shot.converged}
-    if not shot.converged:
-        out["refused"] = f"no fixed point: residual {shot.residual:.3g} > {tol:g} after Newton shooting"
-        return out
-    # Memory the controller never changes on this gait (a row of DP that is the unit row: e.g. the carried
-    # posture of joints no offset or leak acts on) is a constant of the controller, not state: each such
-    # coordinate is an exact multiplier 1 of a block-triangular DP. They are named and left out.
-    k = chart.dimension
-    constant = [i for i in range(kq + kv, k) if np.max(np.abs(shot.jacobian[i] - np.eye(k)[i])) < 1e-9]
-    keep = np.array([i for i in range(k) if i not in constant])
-    values, vectors = sorted_eigen(shot.jacobian[np.ix_(keep, keep)])
-    full_vectors = np.zeros((k, len(keep)), complex)
-    full_vectors[keep] = vectors
-    check = step_check(return_map, shot.z, steps, shot.jacobian, keep=keep) if check_steps else None
-    out.update(multipliers=[[float(v.real), float(v.imag)] for v in values], max_abs=float(np.abs(values[0])),
-               stable=bool(np.abs(values[0]) < 1.0))
-    if check is not None:
-        out.update(step_check=check, step_converged=bool(check["max_abs_spread"] <= step_tol), step_tol=step_tol)
-    out.update(constant_memory=[chart.labels()[i] for i in constant],
-               dominant_mode=describe_mode(chart, full_vectors[:, 0]))
-    return out

@@ -1,13 +1,12 @@
 """Runs an evaluation plan (scenarios, push search, limit cycles, Floquet analysis) and writes
 report.json, one CSV and one figure per scenario, analysis figures and, optionally, videos.
 
-With the numba tick (`EvalContext.tick`, the default) the plan runs in batches on the kernel that trains:
-every scenario of one physics step in one batch, the push searches of all directions together with
-several probes a round, the Floquet map's perturbed strides in one batch, the scenarios on randomized models
-(`RandomizedTask`, `robustness`) in batches of one simulation per (scenario, model). With the JAX tick every task is
-a pure function of an `EvalContext` and the task, run in this process or in spawned worker processes alike.
-The simulation comes from `hzd_mjx.evaluate.runner` unless the context names other functions (tests pass
-synthetic ones; those run task by task). `out_dir` None writes no files: `evaluate` returns the report.
+The plan runs in batches (`batches`), on the tick the context names (`EvalContext.tick`: the numba kernel
+that trains, the default, or the JAX reference): every scenario of one physics step in one batch, the push
+searches of all directions together with several probes a round, the Floquet analysis's perturbed strides
+in one batch (numba tick only), the scenarios on randomized models (`RandomizedTask`, `robustness`; numba
+tick only) in batches of one simulation per (scenario, model). Every simulation goes through
+`hzd_mjx.evaluate.runner`. `out_dir` None writes no files: `evaluate` returns the report.
 
 The plan's context and task types, `task_key` and `plan_tasks` are `hzd_mjx.evaluate.plan`'s; the report's
 assembly and serialisation (`build_report`, `finished_results`) `hzd_mjx.evaluate.report`'s. Both are
@@ -17,26 +16,23 @@ re-exported here.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
-import multiprocessing
 import pathlib
 import sys
 import time
 import traceback
 from collections.abc import Callable
-from concurrent import futures
 
 import numpy as np
 
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import metrics, plots, robustness, scenarios
-from hzd_mjx.evaluate.floquet import floquet_multipliers
 # `NAME as NAME` (here and below): re-exported for `suite.NAME`, not used in this module.
 from hzd_mjx.evaluate.plan import (
     LIMIT_CYCLE_SCENARIO as LIMIT_CYCLE_SCENARIO,
     PUSH_SEARCH_SPEED,
     EvalContext,
+    EvalSettings,
     FloquetTask,
     PushSearchTask,
     RandomizedTask,
@@ -76,14 +72,6 @@ def eval_config(config: config_lib.Config, physics_dt_s: float = PAPER_PHYSICS_D
     result = dataclasses.replace(config, env=env, train=train)
     result.check()
     return result
-
-
-def _simulate_fn(context: EvalContext) -> Callable:
-    if context.simulate_fn is not None:
-        return context.simulate_fn
-    from hzd_mjx.evaluate.runner import simulate
-
-    return functools.partial(simulate, tick=context.tick)
 
 
 def load_model(model_xml: str | None, physics_dt_s: float):
@@ -135,15 +123,6 @@ def _render(scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, ou
     return {"video": path.name}
 
 
-def run_scenario(context: EvalContext, task: ScenarioTask) -> dict:
-    """Simulates one scenario and writes <name>.csv, <name>.png (and <name>.mp4, limit_cycles.png)."""
-    config = _config_for(context, task.scenario)
-    model = load_model(context.model_xml, config.env.physics_dt_s)
-    simulate = _simulate_fn(context)
-    traj = simulate(task.scenario, context.theta, config, model=model, record_qpos=context.video)
-    return score_scenario(context, task, traj, model)
-
-
 def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, model=None) -> dict:
     """The report entry of one simulated scenario, and its files when context.out_dir is set: <name>.csv,
     <name>.png (and <name>.mp4, limit_cycles.png)."""
@@ -166,122 +145,52 @@ def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, m
     return result
 
 
-def run_randomized(context: EvalContext, task: RandomizedTask) -> dict:
-    """One scenario on its randomized models (`robustness.run_randomized`; the numba tick only)."""
-    config = _config_for(context, task.scenario)
-    return robustness.run_randomized(context, [task], config, load_model(context.model_xml, config.env.physics_dt_s))[
-        task_key(task)]
-
-
-def run_push_search(context: EvalContext, task: PushSearchTask) -> dict:
-    """The push search in one direction at 0.5 m/s, one probe at a time (survive = no fall within 10 s), with
-    the batched search's schedule (`max_survivable_forces`, context.push_probes a round)."""
-    simulate = _simulate_fn(context)
-    config = context.config
-    model = load_model(context.model_xml, config.env.physics_dt_s)
-
-    def survives(probes: list[tuple[int, float]]) -> list[bool]:
-        return [not bool(np.any(simulate(scenarios.push_search_scenario(task.direction, force, PUSH_SEARCH_SPEED),
-                                         context.theta, config, model=model).fell)) for _, force in probes]
-
-    return max_survivable_forces(survives, [(task.low_N, task.high_N, task.tol_N)], context.push_probes)[0].to_json()
-
-
 def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
-    """Floquet multipliers of the gait; writes floquet.png.
+    """Floquet multipliers of the gait (`stability.analyze`: the full-state stride map at each of
+    `stability.STRIDE_MAP_SPEEDS`, the step check at task.speed, the data-driven stride map beside it); writes
+    floquet.png. The numba tick only: the map restarts the kernel from perturbed section states."""
+    if context.tick != "numba":
+        raise ValueError("the Floquet analysis runs on the numba tick (it restarts the kernel from section states)")
+    from hzd_mjx.evaluate import stability
 
-    On the numba tick: the full-state stride map (`section_map.gait_floquet`: Newton shooting, the chart on
-    the constraint manifold) at each of STRIDE_MAP_SPEEDS, the step check (eps / 3, 3 eps) at task.speed,
-    and the data-driven stride map beside it (`stride_map_check`). On the JAX tick (or with a
-    make_return_map_fn): the pelvis-only map of `runner.make_return_map` at task.speed."""
-    config = context.config
-    model = load_model(context.model_xml, config.env.physics_dt_s)
-    if context.make_return_map_fn is None and context.tick == "numba":
-        return _run_full_state_floquet(context, task, model)
-    if context.make_return_map_fn is not None:
-        x_star, return_map_fn = context.make_return_map_fn(context.theta, config, model=model, speed=task.speed)
-    else:
-        from hzd_mjx.evaluate.runner import make_return_map
-
-        x_star, return_map_fn = make_return_map(context.theta, config, model=model, speed=task.speed, tick=context.tick)
-    result = floquet_multipliers(return_map_fn, np.asarray(x_star), task.eps, task.refine_iters)
-    summary = result.to_json()
-    if context.out_dir is not None:
-        summary["figure"] = plots.plot_floquet(result, pathlib.Path(context.out_dir) / "floquet.png").name
-    summary.update(method="pelvis", speed=task.speed, eps=task.eps)
-    return summary
-
-
-def _run_full_state_floquet(context: EvalContext, task: FloquetTask, model) -> dict:
-    from hzd_mjx.evaluate import section_map
-
-    speeds = {}
-    for speed in sorted(set(STRIDE_MAP_SPEEDS) | {task.speed}):
-        try:
-            speeds[f"{speed:g}"] = section_map.gait_floquet(
-                context.theta, context.config, model, speed, task.eps, num_threads=context.num_threads,
-                check_steps=speed == task.speed)
-        except Exception as error:  # noqa: BLE001 -- a gait that falls has no stride map; say why, keep the rest
-            speeds[f"{speed:g}"] = {"speed": speed, "error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
-    main = speeds[f"{task.speed:g}"]
-    summary = {"method": "full_state", "speed": task.speed, "eps": task.eps, "speeds": speeds,
-               "floquet_max_abs": main.get("max_abs"), "stable": main.get("stable"),
-               "multipliers": main.get("multipliers"), "fixed_point_residual": main.get("residual"),
-               "data_driven": stride_map_check(context, model, settle_s={
-                   key: FLOQUET_SETTLE_S + entry.get("settle_strides", 0) * 2 * context.config.controller.step_time_s
-                   for key, entry in speeds.items()})}
+    model = load_model(context.model_xml, context.config.env.physics_dt_s)
+    summary = stability.analyze(context.theta, context.config, model, task.speed, task.eps, context.num_threads)
     if context.out_dir is not None:
         summary["figure"] = plots.plot_multipliers(
-            {key: entry["multipliers"] for key, entry in speeds.items() if entry.get("multipliers")},
+            {key: entry["multipliers"] for key, entry in summary["speeds"].items() if entry.get("multipliers")},
             pathlib.Path(context.out_dir) / "floquet.png").name
     return summary
 
 
-STRIDE_MAP_SPEEDS = (0.0, 0.5, 1.0)  # m/s, the data-driven stride map's commands
+def run_push_searches(context: EvalContext, tasks: list[PushSearchTask]) -> dict[str, dict]:
+    """The push searches of `tasks` together (`max_survivable_forces`): each round's probes of every
+    direction are one batch (`runner.survives_batch`), `context.push_probes` per direction."""
+    from hzd_mjx.evaluate import runner
+
+    config = context.config
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+
+    def survives(probes: list[tuple[int, float]]) -> np.ndarray:
+        trials = [scenarios.push_search_scenario(tasks[i].direction, force, PUSH_SEARCH_SPEED) for i, force in probes]
+        return runner.survives_batch(trials, context.theta, config, model, context.num_threads, context.tick)
+
+    found = max_survivable_forces(survives, [(t.low_N, t.high_N, t.tol_N) for t in tasks], context.push_probes)
+    return {task_key(task): result.to_json() for task, result in zip(tasks, found)}
 
 
-FLOQUET_SETTLE_S = 10.0  # s walked before the full-state map's section (`section_map.gait_floquet`'s default)
+def run_scenarios(context: EvalContext, tasks: list[ScenarioTask]) -> dict[str, dict]:
+    """The scenarios of `tasks`, all of one physics step, as one batch (`runner.simulate_batch`) -> {task key:
+    report entry} (`score_scenario`)."""
+    from hzd_mjx.evaluate import runner
+
+    config = _config_for(context, tasks[0].scenario)
+    model = load_model(context.model_xml, config.env.physics_dt_s)
+    trajectories = runner.simulate_batch([t.scenario for t in tasks], context.theta, config, model,
+                                         record_qpos=context.video, num_threads=context.num_threads, tick=context.tick)
+    return {task_key(t): score_scenario(context, t, traj, model) for t, traj in zip(tasks, trajectories)}
 
 
-def stride_map_check(context: EvalContext, model=None, settle_s: dict[str, float] | None = None) -> dict:
-    """The data-driven cross-check of the Floquet analysis (`decay`): at each of STRIDE_MAP_SPEEDS, 16
-    small pushes (10-20 N, 0.1 s) in one numba batch, the least-squares stride map's dominant multipliers and
-    the measured stride-by-stride decay of the pushes' deviation. settle_s[f"{speed:g}"]: when the pushes
-    begin (s; default 6): where the gait has settled onto its cycle (a fit while it still settles is not
-    the cycle's map), e.g. as long as the full-state map walked before its fixed point."""
-    from hzd_mjx.evaluate import decay
-
-    checks = {}
-    for speed in STRIDE_MAP_SPEEDS:
-        try:
-            data = decay.record_strides(context.theta, context.config, speed=speed, model=model,
-                                        settle_s=(settle_s or {}).get(f"{speed:g}", 6.0),
-                                        num_threads=context.num_threads)
-            fit, measured = decay.fit_stride_map(data), decay.decay_factor(data)
-            checks[f"{speed:g}"] = dict(fit, measured_decay_per_stride=measured["factor_per_stride"],
-                                        num_fell=int(np.isnan(data.pushed[:, -1, 0]).sum()))
-        except Exception as error:  # noqa: BLE001 -- a gait that falls has no stride map; say why, keep the rest
-            checks[f"{speed:g}"] = {"error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
-    return checks
-
-
-def run_task(context: EvalContext, task) -> dict:
-    """Runs one task; an exception becomes {'error': one line, 'traceback': text} (the traceback is
-    printed, not reported)."""
-    run = {ScenarioTask: run_scenario, PushSearchTask: run_push_search, FloquetTask: run_floquet,
-           RandomizedTask: run_randomized}[type(task)]
-    try:
-        return run(context, task)
-    except Exception as error:  # noqa: BLE001 -- one broken task must not lose the others' results
-        return {"error": f"{error.__class__.__name__}: {error}", "traceback": traceback.format_exc()}
-
-
-def batched(context: EvalContext) -> bool:
-    """Whether the plan runs in batches on the numba kernel (the default), not task by task."""
-    return context.tick == "numba" and context.simulate_fn is None
-
-
-def _batches(tasks: list) -> list[list]:
+def batches(tasks: list) -> list[list]:
     """The tasks in the groups that run as one batch: the push searches, the Floquet analysis, the scenarios
     of each physics step (a scenario's `dt` is its model's timestep), and the randomized runs of each step."""
     searches = [t for t in tasks if isinstance(t, PushSearchTask)]
@@ -294,23 +203,19 @@ def _batches(tasks: list) -> list[list]:
     return groups + list(by_dt.values())
 
 
-def _run_batch(context: EvalContext, group: list) -> dict[str, dict]:
-    """One group of `_batches` on the numba kernel -> {task key: result}; an exception becomes an error entry
-    of every task of the group (as `run_task`'s)."""
+def run_batch(context: EvalContext, group: list) -> dict[str, dict]:
+    """One group of `batches` -> {task key: result}; an exception becomes an error entry of every task of the
+    group, {'error': one line}, the first with 'traceback' (printed, not reported)."""
     try:
         if isinstance(group[0], FloquetTask):
             return {task_key(group[0]): run_floquet(context, group[0])}
         if isinstance(group[0], PushSearchTask):
             return run_push_searches(context, group)
-        from hzd_mjx.evaluate.runner import simulate_batch
-
-        config = _config_for(context, group[0].scenario)
-        model = load_model(context.model_xml, config.env.physics_dt_s)
         if isinstance(group[0], RandomizedTask):
-            return robustness.run_randomized(context, group, config, model)
-        trajectories = simulate_batch([t.scenario for t in group], context.theta, config, model,
-                                      record_qpos=context.video, num_threads=context.num_threads)
-        return {task_key(t): score_scenario(context, t, traj, model) for t, traj in zip(group, trajectories)}
+            config = _config_for(context, group[0].scenario)
+            return robustness.run_randomized(context, group, config, load_model(context.model_xml,
+                                                                                config.env.physics_dt_s))
+        return run_scenarios(context, group)
     except Exception as error:  # noqa: BLE001 -- one broken batch must not lose the others' results
         entry = {"error": f"{error.__class__.__name__}: {' '.join(str(error).split())}"}
         keys = [task_key(t) for t in group]
@@ -318,57 +223,26 @@ def _run_batch(context: EvalContext, group: list) -> dict[str, dict]:
                 for i, key in enumerate(keys)}
 
 
-def run_push_searches(context: EvalContext, tasks: list[PushSearchTask]) -> dict[str, dict]:
-    """The push searches of `tasks` together (`max_survivable_forces`): each round's probes of every
-    direction are one batch on the numba kernel, `context.push_probes` per direction."""
-    from hzd_mjx.evaluate.runner import survives_batch
-
-    config = context.config
-    model = load_model(context.model_xml, config.env.physics_dt_s)
-
-    def survives(probes: list[tuple[int, float]]) -> np.ndarray:
-        trials = [scenarios.push_search_scenario(tasks[i].direction, force, PUSH_SEARCH_SPEED) for i, force in probes]
-        return survives_batch(trials, context.theta, config, model, context.num_threads)
-
-    found = max_survivable_forces(survives, [(t.low_N, t.high_N, t.tol_N) for t in tasks], context.push_probes)
-    return {task_key(task): result.to_json() for task, result in zip(tasks, found)}
-
-
-def run_tasks(context: EvalContext, tasks: list, jobs: int = 1, progress: bool = True,
-              quiet: bool = False, on_result: Callable[[str, dict], None] | None = None) -> dict[str, dict]:
-    """Runs the tasks with a progress bar, in batches (`batched`), or else task by task (in `jobs` spawned
-    processes when jobs > 1); a line per finished task goes to stderr unless quiet, and
-    on_result(task key, result) is called as each finishes."""
+def run_tasks(context: EvalContext, tasks: list, progress: bool = True, quiet: bool = False,
+              on_result: Callable[[str, dict], None] | None = None) -> dict[str, dict]:
+    """Runs the tasks in batches (`batches`) with a progress bar -> {task key: result}; a line per finished
+    task goes to stderr unless quiet, and on_result(task key, result) is called as each finishes."""
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
     with tqdm(total=len(tasks), desc="evaluate", unit="task", disable=not progress, file=sys.stderr) as bar:
-        def finished(key: str, result: dict) -> None:
-            trace = result.pop("traceback", None)
-            if trace and not quiet:
-                bar.write(trace.rstrip(), file=sys.stderr)
-            results[key] = result
-            if on_result is not None:
-                on_result(key, result)
-            bar.update(1)
-            if not quiet:
-                bar.write(describe_result(key, result), file=sys.stderr)
-
-        if batched(context):
-            for group in _batches(tasks):
-                bar.set_postfix_str(f"{len(group)} x {task_key(group[0]).split('/')[0]}")
-                for key, result in _run_batch(context, group).items():
-                    finished(key, result)
-        elif jobs <= 1:
-            for task in tasks:
-                bar.set_postfix_str(task_key(task))
-                finished(task_key(task), run_task(context, task))
-        else:
-            spawn = multiprocessing.get_context("spawn")
-            with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=spawn) as pool:
-                pending = {pool.submit(run_task, context, task): task_key(task) for task in tasks}
-                for future in futures.as_completed(pending):
-                    finished(pending[future], future.result())
+        for group in batches(tasks):
+            bar.set_postfix_str(f"{len(group)} x {task_key(group[0]).split('/')[0]}")
+            for key, result in run_batch(context, group).items():
+                trace = result.pop("traceback", None)
+                if trace and not quiet:
+                    bar.write(trace.rstrip(), file=sys.stderr)
+                results[key] = result
+                if on_result is not None:
+                    on_result(key, result)
+                bar.update(1)
+                if not quiet:
+                    bar.write(describe_result(key, result), file=sys.stderr)
     return results
 
 
@@ -382,7 +256,7 @@ def reusable_results(tasks: list, done: dict[str, dict]) -> dict[str, dict]:
     return {task_key(t): done[task_key(t)] for t in tasks if task_key(t) in done and answers(t, done[task_key(t)])}
 
 
-def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | None = None, progress: bool = True,
+def run_suite(context: EvalContext, tasks: list, header: dict | None = None, progress: bool = True,
               quiet: bool = False, done: dict[str, dict] | None = None) -> dict:
     """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
     out_dir None, only returns it. The report's "run" entry says which tick ran, in which batches, and the
@@ -403,17 +277,14 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
             write_atomic(out / "report.json", json.dumps(build_report(results, tasks, header), indent=2,
                                                           allow_nan=False) + "\n")
 
-    run_tasks(context, remaining, jobs, progress, quiet, on_result=partial)
+    run_tasks(context, remaining, progress, quiet, on_result=partial)
     report = build_report(results, tasks, header)
     searches = {d: r for d, r in (report["push_search"] or {}).items() if "error" not in r}
     if searches and out is not None:
         report["push_search_figure"] = plots.plot_push_search(searches, out / "push_search.png").name
-    if batched(context):
-        batches = {"scenarios": [len(g) for g in _batches(remaining) if isinstance(g[0], ScenarioTask)],
-                   "push_search_per_round": context.push_probes * sum(isinstance(t, PushSearchTask) for t in remaining)}
-        run = {"tick": "numba", "batches": batches, "threads": context.num_threads or "all"}
-    else:
-        run = {"tick": context.tick if context.simulate_fn is None else "custom", "jobs": jobs}
+    sizes = {"scenarios": [len(g) for g in batches(remaining) if isinstance(g[0], ScenarioTask)],
+             "push_search_per_round": context.push_probes * sum(isinstance(t, PushSearchTask) for t in remaining)}
+    run = {"tick": context.tick, "batches": sizes, "threads": context.num_threads or "all"}
     run["resumed"] = sorted(set(results) - {task_key(t) for t in remaining})
     report["run"] = dict(run, wall_s=round(time.perf_counter() - start, 2))
     if out is not None:
@@ -422,17 +293,24 @@ def run_suite(context: EvalContext, tasks: list, jobs: int = 1, header: dict | N
 
 
 def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[Scenario] | None = None,
-             analyses: set[str] | None = None, model_xml: str | None = None, tick: str = "numba",
-             num_threads: int = 0, push_high_N: float = 300.0, push_tol_N: float = 1.0, push_probes: int = 4,
-             floquet_eps: float = 2e-3, floquet_refine: int = 0, out_dir: str | None = None,
-             progress: bool = False, randomize_models: int = 0, randomize_seed: int = 0) -> dict:
-    """The evaluation of the policy theta (P,) trained with `config` (any rates: `eval_config` sets the
-    paper's), as a report dict, without files unless out_dir is given.
+             analyses: set[str] | None = None, out_dir: str | None = None, tick: str = "numba", num_threads: int = 0,
+             randomize_models: int = 0, randomize_seed: int = 0, settings: EvalSettings = EvalSettings()) -> dict:
+    """The evaluation of a policy as a report dict, silently, without files unless out_dir is given.
 
-    scenario_list: None runs every built-in scenario; analyses: a subset of scenarios.ANALYSES (None: all
-    of them with the built-in scenarios, none with a list). progress: a progress bar and a line per task on
-    stderr (default: silent). randomize_models > 0: each scenario of the list also on that many randomized
-    models drawn from randomize_seed (`robustness`; numba tick). Returns what report.json would hold.
+    Args:
+      theta: (P,) the policy's parameters.
+      config: the config it was trained with (any rates: `eval_config` sets the paper's).
+      scenario_list: None runs every built-in scenario.
+      analyses: a subset of scenarios.ANALYSES; None: all of them with the built-in scenarios, none with a list.
+      out_dir: where report.json, the CSVs and figures go; None: no files.
+      tick: runner.TICKS, "numba" (the kernel that trains) or "jax" (the reference; no Floquet analysis).
+      num_threads: threads of the numba batches (0: all cores).
+      randomize_models: > 0: each scenario of the list also on that many randomized models (`robustness`;
+        numba tick), drawn from randomize_seed.
+      settings: the model and the analyses' numbers (push search range, resolution, probes; Floquet step).
+
+    Returns:
+      What report.json would hold.
     """
     if scenario_list is None:
         scenario_list = list(scenarios.builtin_scenarios().values())
@@ -442,7 +320,7 @@ def evaluate(theta: np.ndarray, config: config_lib.Config, scenario_list: list[S
     if unknown:
         raise ValueError(f"evaluate: unknown analyses {sorted(unknown)}; known: {', '.join(ANALYSES)}")
     context = EvalContext(theta=np.asarray(theta, np.float32), config=eval_config(config), out_dir=out_dir,
-                          model_xml=model_xml, tick=tick, num_threads=num_threads, push_probes=push_probes)
-    tasks = plan_tasks(scenario_list, analyses, push_high_N, push_tol_N, floquet_eps, floquet_refine,
-                       randomize_models, randomize_seed)
-    return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=progress, quiet=not progress)
+                          model_xml=settings.model_xml, tick=tick, num_threads=num_threads,
+                          push_probes=settings.push_probes)
+    tasks = plan_tasks(scenario_list, analyses, settings, randomize_models, randomize_seed)
+    return run_suite(context, tasks, header={"analyses": sorted(analyses)}, progress=False, quiet=True)

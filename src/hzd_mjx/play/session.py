@@ -29,7 +29,7 @@ from hzd_mjx.backends import common
 from hzd_mjx.backends import native_kernel as kernel
 from hzd_mjx.kernel.state import F, I
 from hzd_mjx.config import Config
-from hzd_mjx.evaluate.runner import make_trajectory
+from hzd_mjx.evaluate.runner import Recording, make_trajectory
 from hzd_mjx.evaluate.scenarios import Scenario
 from hzd_mjx.evaluate.trajectory import Trajectory
 from hzd_mjx.play import keys as keys_lib
@@ -187,9 +187,10 @@ class Player:
         t = np.arange(count) * self.config.env.control_dt_s
         qpos = np.array(rows["qpos"]).reshape(count, self.model.nq)
         qvel = np.array(rows["qvel"]).reshape(count, self.model.nv)
-        return make_trajectory(self.index.layout, self.config, t, qpos, qvel, np.array(rows["alive"], bool),
-                               np.array(rows["stance"]), np.array(rows["step_start"], float),
-                               np.array(rows["cmd"], float), np.array(rows["force"], float), self.record_qpos)
+        recording = Recording(t=t, qpos=qpos, qvel=qvel, alive=np.array(rows["alive"], bool),
+                              stance=np.array(rows["stance"]), step_start_s=np.array(rows["step_start"], float),
+                              cmd=np.array(rows["cmd"], float), force=np.array(rows["force"], float))
+        return make_trajectory(self.index.layout, self.config, recording, self.record_qpos)
 
 
 def run_events(player: Player, num_ticks: int, events: Iterable[tuple[float, str]] = ()) -> None:
