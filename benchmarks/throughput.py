@@ -15,8 +15,8 @@ For each backend and batch size, in one process, with the same model, timestep a
                calls on the same simulations, so the same physics work, bit for bit (checked).
   closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
                native, as the trainer builds the backend, with the preset's `train.native_tick`, and beside it
-               the other tick, reported as `closed_loop_<tick>_tick_steps_per_s`, and the numba tick run tick
-               by tick on the batch, `closed_loop_numba_ticks_steps_per_s`; the jitted `rollout_fn` on MJX).
+               the other tick (the JAX reference, `native_reference`), reported as
+               `closed_loop_<tick>_tick_steps_per_s`; the jitted `rollout_fn` on MJX).
   generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
 Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
 simulations still alive (what training gets); a native simulation that falls is stepped no more, an MJX
@@ -190,6 +190,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
 
     from hzd_mjx import es
     from hzd_mjx.backends.native import NativeBackend
+    from hzd_mjx.backends.native_reference import ReferenceBackend
     from hzd_mjx.config import RandomizeConfig
 
     config = load_config(args, batch, 500)
@@ -199,13 +200,11 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     nominal = dataclasses.replace(config, env=dataclasses.replace(env, randomize=RandomizeConfig())) if randomized else config
     compile_start = time.perf_counter()
     # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
-    backend = NativeBackend(nominal, batch, args.threads, tick="jax")
-    by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model, tick="numba")}
-    # Randomized: the nominal compiled loop is measured beside the trainer's instead of the tick-by-tick loop.
-    tick_by_tick = None if randomized else NativeBackend(config, batch, args.threads, model=backend.model, tick="numba",
-                                                         compiled=False)
-    nominal_numba = NativeBackend(nominal, batch, args.threads, model=backend.model, tick="numba") if randomized else None
-    sims = (nominal_numba or by_tick["numba"]).sims  # the compiled loop's simulations (None without MuJoCo's library)
+    backend = ReferenceBackend(nominal, batch, args.threads)
+    by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model)}
+    # Randomized: the nominal compiled loop is measured beside the trainer's.
+    nominal_numba = NativeBackend(nominal, batch, args.threads, model=backend.model) if randomized else None
+    sims = (nominal_numba or by_tick["numba"]).sims  # the compiled loop's simulations
     trainer = by_tick[config.train.native_tick]  # as the trainer builds it
     other_tick = "numba" if config.train.native_tick == "jax" else "jax"
     thetas = population(backend.task.policy, batch, config.es.sigma, params=args.params)
@@ -227,8 +226,6 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     by_tick["numba"].evaluate(thetas, keys)  # compiles (or loads from numba's cache) the numba tick
     if nominal_numba is not None:
         nominal_numba.evaluate(thetas, keys)
-    else:
-        tick_by_tick.evaluate(thetas, keys)
     compile_s = time.perf_counter() - compile_start
 
     def closed(b) -> int:
@@ -259,8 +256,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         sims.step(env.num_ticks, env.substeps, backend.batch.nthread)
         return batch * env.num_ticks * env.substeps
 
-    if sims is not None:
-        raw_compiled()  # compiles the physics loop
+    raw_compiled()  # compiles the physics loop
 
     replay()
     replay_identical = bool(np.array_equal(backend.qpos, final_qpos))
@@ -297,7 +293,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         measures["raw_batch"] = raw
     if "replay" in args.measure:
         measures["replay"] = replay
-    if "raw" in args.measure and sims is not None:
+    if "raw" in args.measure:
         measures["raw_compiled"] = raw_compiled
     if "closed" in args.measure:
         measures["closed"] = lambda: closed(trainer)
@@ -305,7 +301,6 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
             measures["closed_nominal"] = lambda: closed(nominal_numba)
         else:
             measures[f"closed_{other_tick}"] = lambda: closed(by_tick[other_tick])
-            measures["closed_numba_ticks"] = lambda: closed(tick_by_tick)
     if "generation" in args.measure:
         measures["generation"] = generations
     load_before, samples, rates = measure_all(measures, args.repeats)
@@ -322,7 +317,6 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
         "replay_steps_per_s": rates.get("replay"),
         "closed_loop_steps_per_s": rates.get("closed"),
         f"closed_loop_{other_tick}_tick_steps_per_s": rates.get(f"closed_{other_tick}"),
-        "closed_loop_numba_ticks_steps_per_s": rates.get("closed_numba_ticks"),
         "closed_loop_nominal_steps_per_s": rates.get("closed_nominal"),
         "randomized": randomized,
         "generation_samples_per_s": rates.get("generation"),
@@ -488,7 +482,7 @@ def _fmt(value, scale: float = 1.0, digits: int = 0) -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "tick by tick", "generation",
+    header = ("backend", "tick", "batch", "raw", "replay", "closed", "other tick", "generation",
               "ratio", "paired", "other ratio", "ratio_replay", "compile s")
     print(" | ".join(f"{h:>11}" for h in header))
     for row in rows:
@@ -497,7 +491,6 @@ def print_table(rows: list[dict]) -> None:
         cells = (row["backend"], tick, str(row["batch"]), _fmt(row.get("raw_steps_per_s")),
                  _fmt(row.get("replay_steps_per_s")), _fmt(row.get("closed_loop_steps_per_s")),
                  _fmt(row.get(f"closed_loop_{other}_tick_steps_per_s")),
-                 _fmt(row.get("closed_loop_numba_ticks_steps_per_s")),
                  _fmt(row.get("generation_samples_per_s")), _fmt(row.get("ratio"), digits=3),
                  _fmt(row.get("ratio_paired"), digits=3),
                  _fmt(row.get(f"ratio_{other}_tick"), digits=3), _fmt(row.get("ratio_replay"), digits=3),

@@ -11,7 +11,7 @@ import pytest
 from hzd_mjx import config as config_lib
 from hzd_mjx.backends import make_backend, resolve_backend
 from hzd_mjx.backends.mjx import MjxBackend
-from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.backends.native_reference import ReferenceBackend
 from hzd_mjx.task import core
 
 NUM_SMALL = 4
@@ -52,7 +52,7 @@ def mjx_clean(mjx_backend, thetas, episodes):
 
 
 def _native_rollout(config, thetas, episodes, inject=None):
-    backend = NativeBackend(config, NUM_SMALL, 1)
+    backend = ReferenceBackend(config, NUM_SMALL, 1)
     path = []
 
     def recorder(tick, time_s, batch, carry):
@@ -80,7 +80,7 @@ def test_same_key_same_start_command_and_pushes_on_both_backends(config, mjx_bac
     # ...and the same initial state on MJX and on native MuJoCo.
     mjx_qpos = np.stack([np.asarray(mjx_backend.initial_data(jax.tree.map(lambda x: x[i], episodes)).qpos)
                          for i in range(NUM_SMALL)])
-    native = NativeBackend(config, NUM_SMALL, 1)
+    native = ReferenceBackend(config, NUM_SMALL, 1)
     native.reset(native.initial_qpos(episodes))
     np.testing.assert_allclose(native.batch.bind("qpos"), mjx_qpos, atol=1e-6)
     np.testing.assert_array_equal(mjx_qpos[0], mjx_qpos[1])

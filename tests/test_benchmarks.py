@@ -39,7 +39,7 @@ def test_throughput_native_writes_rows(tmp_path):
     (row,) = rows
     assert THROUGHPUT_KEYS <= set(row) and row["backend"] == "native" and row["batch"] == 4
     _positive(row, ("raw_steps_per_s", "replay_steps_per_s", "closed_loop_steps_per_s",
-                    "closed_loop_numba_ticks_steps_per_s", "generation_samples_per_s", "ratio", "ratio_replay",
+                    "generation_samples_per_s", "ratio", "ratio_replay",
                     "cpu_ratio_replay", "compile_s"))
     assert row["replay_identical"] is True  # the replay re-ran the closed loop's physics exactly
 

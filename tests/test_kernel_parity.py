@@ -99,7 +99,7 @@ def test_the_kernel_reads_the_shared_constants_from_hzd():
 def test_the_packed_rows_hold_the_jax_structs_fields(setup):
     """Every float and int field is a field of ControllerState or Carry, with its size; pack_carry puts each value
     in its columns."""
-    from hzd_mjx.backends import native_kernel
+    from hzd_mjx.backends import native_rows
 
     config, model, index, task, spec = setup
     theta = jnp.asarray(task.policy.init(jax.random.PRNGKey(0)))
@@ -112,7 +112,7 @@ def test_the_packed_rows_hold_the_jax_structs_fields(setup):
     controller_state = carry.controller.replace(step_start_q=rng.normal(size=(2, 10)),
                                                 foot_offset=rng.normal(size=(2, 2)), stance=np.array([0, 1]))
     carry = carry.replace(controller=controller_state, terms=rng.normal(size=(2, 10)), num_ticks=np.array([3, 4]))
-    fs, ist = native_kernel.pack_carry(carry)
+    fs, ist = native_rows.pack_carry(carry)
     assert fs.shape == (2, state.FLOAT.size) and ist.shape == (2, state.INT.size)
     for rows, table in ((fs, state.FLOAT), (ist, state.INT)):
         for name, size in table.fields:
@@ -363,13 +363,13 @@ def test_the_cache_stamp_covers_every_compiled_source():
     any one recompiles every function that may have inlined it."""
     from numba.core import caching
 
-    from hzd_mjx.backends import native_kernel
+    from hzd_mjx.backends import native_ffi
     from hzd_mjx.kernel import numba_cache
 
     assert all(cls in caching.CacheImpl._locator_classes for cls in numba_cache.LOCATORS)
     stamped = {name for name, _ in numba_cache.source_stamp()}
-    assert {"kernel/bezier.py", "kernel/core.py", "backends/native_kernel.py", "hzd/regulators.py"} <= stamped
-    for function in (core.tick_one, bezier.curves, native_kernel._episode):
+    assert {"kernel/bezier.py", "kernel/core.py", "backends/native_ffi.py", "backends/native_loops.py", "hzd/regulators.py"} <= stamped
+    for function in (core.tick_one, bezier.curves, native_ffi.steps):
         locator = function._cache._impl._locator
         assert type(locator) in numba_cache.LOCATORS, function
         assert locator.get_source_stamp() == numba_cache.source_stamp()

@@ -12,14 +12,16 @@ import numpy as np
 import pytest
 
 from hzd_mjx import config as config_lib
-from hzd_mjx.backends import native_kernel
+from hzd_mjx.backends import native_rows
 from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.backends.native_reference import ReferenceBackend
 from hzd_mjx.config import ConfigError
 from hzd_mjx.hzd import controller as jcontroller
 from hzd_mjx.hzd import symmetry
 from hzd_mjx.hzd.policy import INPUT_NOISE_STD, MIRROR_SIGNS, input_ranges
 from hzd_mjx.kernel import latency as klatency
 from hzd_mjx.kernel import noise as knoise
+from hzd_mjx.kernel.core import Sim
 from hzd_mjx.kernel.state import F, I
 from hzd_mjx.task import episode as episode_lib
 from hzd_mjx.task import core as task_core
@@ -148,8 +150,8 @@ def backend_index():
 @pytest.fixture(scope="module")
 def noisy():
     config = config_lib.load_config("smoke", [*NOISE, "env.episode_steps=200"])
-    reference = NativeBackend(config, 2, 1)
-    return config, reference, NativeBackend(config, 2, 1, model=reference.model, tick="numba")
+    reference = ReferenceBackend(config, 2, 1)
+    return config, reference, NativeBackend(config, 2, 1, model=reference.model)
 
 
 @pytest.mark.slow
@@ -167,11 +169,11 @@ def test_a_noisy_tick_agrees_on_both_twins_and_differs_from_a_quiet_one(noisy):
         outputs = {}
         for name, eps in (("noisy", episodes), ("quiet", quiet)):
             state = numba_backend.kernel.start(thetas, carry, eps)
-            numba_backend.kernel.tick(state, tick, expected_time, ref.qpos, ref.qvel, ref.time, site_xpos, subtree_com,
-                                      ctrl, xfrc)
+            numba_backend.kernel.tick(state, tick, expected_time, Sim(ref.qpos, ref.qvel, site_xpos, subtree_com, ctrl,
+                                                                      xfrc), ref.time)
             outputs[name] = (state.fs.copy(), ctrl[:, ref.index.servo_ids].copy())
         new_carry, servo, force = ref.jax_tick(tick, layers, carry, episodes, ref.finite(expected_time))
-        fs, _ = native_kernel.pack_carry(jax.tree.map(np.asarray, new_carry))
+        fs, _ = native_rows.pack_carry(jax.tree.map(np.asarray, new_carry))
         np.testing.assert_allclose(outputs["noisy"][0][:, :F.total], fs[:, :F.total], rtol=2e-4, atol=2e-4)
         np.testing.assert_allclose(outputs["noisy"][1], np.asarray(servo), rtol=2e-4, atol=5e-3)
         assert not np.allclose(outputs["noisy"][1], outputs["quiet"][1], rtol=0, atol=1e-6)  # the noise acts
@@ -183,24 +185,24 @@ def test_a_noisy_tick_agrees_on_both_twins_and_differs_from_a_quiet_one(noisy):
 @pytest.fixture(scope="module")
 def delayed():
     config = config_lib.load_config("smoke", [*LATENCY, "env.episode_steps=120"])
-    return config, NativeBackend(config, 1, 1, tick="numba")
+    return config, NativeBackend(config, 1, 1)
 
 
 def _reference(backend: NativeBackend, thetas, episodes, num_ticks: int, delay: int):
     """The numba tick on one MjData, the controls set at every physics step n to those of tick (n - delay) // S
     (zero before the first): (final qpos, qvel, the controls applied per physics step (n, 3, 10), computed per tick)."""
     model, servo_ids, substeps = backend.model, backend.index.servo_ids, backend.config.env.substeps
-    backend.reset(backend.initial_qpos(episodes))
-    state = backend.kernel.start(thetas, backend.initial_carry(thetas, episodes), episodes)
+    start = backend.run_recorded(thetas, episodes, 0).end  # the rows of tick 0, no tick run
+    state = backend.kernel.resume(thetas, start.fs.copy(), start.ist.copy(), episodes)
     data = mujoco.MjData(model)
     mujoco.mj_resetData(model, data)
     data.qpos[:] = backend.initial_qpos(episodes)[0]
     mujoco.mj_forward(model, data)
     computed, applied, expected_time = [], [], 0.0
     for tick in range(num_ticks):
-        _, alive = backend.kernel.tick(state, tick, expected_time, data.qpos[None], data.qvel[None],
-                                       np.array([data.time]), data.site_xpos[None].copy(), data.subtree_com[None].copy(),
-                                       data.ctrl[None], data.xfrc_applied[None])
+        sim = Sim(data.qpos[None], data.qvel[None], data.site_xpos[None].copy(), data.subtree_com[None].copy(),
+                  data.ctrl[None], data.xfrc_applied[None])
+        _, alive = backend.kernel.tick(state, tick, expected_time, sim, np.array([data.time]))
         assert alive
         computed.append(data.ctrl[servo_ids].copy())
         for j in range(substeps):
@@ -238,13 +240,14 @@ def test_the_compiled_rollout_applies_the_controls_late(delayed, delay):
         assert not np.array_equal(on_time.end.qpos, run.end.qpos)
 
 
-def test_the_tick_by_tick_loops_refuse_latency(delayed):
+def test_the_jax_reference_refuses_latency(delayed):
     config, backend = delayed
+    with pytest.raises(ConfigError, match="env.randomize.latency_s"):
+        ReferenceBackend(config, 1, 1, model=backend.model)
+    reference = ReferenceBackend(config_lib.load_config("smoke", ["env.episode_steps=120"]), 1, 1, model=backend.model)
     episodes = backend.episodes(jax.random.PRNGKey(4)[None])
     with pytest.raises(RuntimeError, match="latency"):
-        backend.rollout(_theta(config)[None], episodes, 5, recorder=lambda *args: None)
-    with pytest.raises(ConfigError, match="env.randomize.latency_s"):
-        NativeBackend(config, 1, 1, model=backend.model, tick="numba", compiled=False)
+        reference.rollout(_theta(config)[None], episodes, 5)
 
 
 @pytest.mark.slow
@@ -261,7 +264,7 @@ def test_mjx_applies_the_same_latency_and_noise_as_the_native_backend():
     episodes = jax.vmap(mjx_backend.task.sample_episode)(jax.random.split(jax.random.PRNGKey(8), 2))
     assert np.all(np.asarray(episodes.latency_steps) == 3)
     _, mjx_path = mjx_backend.record_fn(jnp.asarray(thetas), episodes, ticks)
-    native = NativeBackend(config, 2, 1, model=mjx_backend.model, tick="numba")
+    native = NativeBackend(config, 2, 1, model=mjx_backend.model)
     errors = []
     for eps in (episodes, episodes.replace(latency_steps=jnp.zeros(2, jnp.int32), obs_noise_scale=jnp.zeros(2))):
         run = native.run_recorded(thetas, eps, ticks, capacity=ticks)

@@ -1,4 +1,5 @@
-"""The numba tick of the native backend (`backends/native_kernel.py`) against the JAX task tick it replaces.
+"""The numba kernel of the native backend (`backends/native_loops.py`) against the JAX task tick
+(`backends/native_reference.py`).
 
 Tick by tick along real trajectories (each tick starts both from the JAX tick's previous state, so that no
 drift hides or excuses a difference): every controller state field, the totals, and the controls and push
@@ -9,16 +10,19 @@ step-means lateral derivative, touchdown swaps, mirrored observations, command c
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
-import mujoco
 import numba
 import numpy as np
 import pytest
 
 from hzd_mjx import config as config_lib
-from hzd_mjx.backends import native_kernel
-from hzd_mjx.kernel.state import F, I, R
+from hzd_mjx.backends import make_backend, native_ffi, native_rows
 from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.backends.native_reference import ReferenceBackend
+from hzd_mjx.kernel.core import Sim
+from hzd_mjx.kernel.state import F, I, R
 from hzd_mjx.task import core
 
 NUM_ENVS = 6
@@ -39,7 +43,7 @@ def _config(name: str) -> config_lib.Config:
     return config_lib.load_config(PRESETS[name], [*VARIANTS[name], f"es.population_size={NUM_ENVS}"])
 
 
-def _population(backend: NativeBackend, sigma: float = 0.3) -> np.ndarray:
+def _population(backend, sigma: float = 0.3) -> np.ndarray:
     """A wide population around a fresh initialisation, so that some robots fall within the episode."""
     policy = backend.task.policy
     mean = np.asarray(policy.init(jax.random.PRNGKey(3)))
@@ -50,13 +54,29 @@ def _population(backend: NativeBackend, sigma: float = 0.3) -> np.ndarray:
 @pytest.fixture(scope="module", params=sorted(VARIANTS))
 def variant(request):
     config = _config(request.param)
-    reference = NativeBackend(config, NUM_ENVS, 1)
-    numba_backend = NativeBackend(config, NUM_ENVS, 1, model=reference.model, tick="numba")
+    reference = ReferenceBackend(config, NUM_ENVS, 1)
+    numba_backend = NativeBackend(config, NUM_ENVS, 1, model=reference.model)
     return request.param, config, reference, numba_backend, _population(reference)
 
 
 def _expected(carry: core.Carry) -> tuple[np.ndarray, np.ndarray]:
-    return native_kernel.pack_carry(jax.tree.map(np.asarray, carry))
+    return native_rows.pack_carry(jax.tree.map(np.asarray, carry))
+
+
+def _kernel_tick_by_tick(kernel, ref: ReferenceBackend, thetas, episodes) -> core.RolloutResult:
+    """The numba kernel's tick (`Kernel.tick`) on the reference's batch, stepped by it, tick after tick."""
+    env = ref.config.env
+    ref.reset(ref.initial_qpos(episodes))
+    state = kernel.start(thetas, ref.initial_carry(thetas, episodes), episodes)
+    ctrl, xfrc = ref.batch.bind("ctrl"), ref.batch.bind("xfrc_applied")  # live views: the kernel writes them
+    expected_time = 0.0
+    for tick in range(env.num_ticks):
+        alive, num_alive = kernel.tick(state, tick, expected_time, Sim(ref.qpos, ref.qvel, *ref.kinematics(), ctrl, xfrc),
+                                       ref.time)
+        if not num_alive:
+            break
+        expected_time = ref.step(alive, expected_time)
+    return kernel.result(state, env.substeps)
 
 
 @pytest.mark.slow
@@ -73,8 +93,8 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     for tick in range(config.env.num_ticks):
         state = kernel.start(thetas, carry, episodes)  # the JAX tick's state before this tick
         site_xpos, subtree_com = ref.kinematics()
-        alive, num_alive = kernel.tick(state, tick, expected_time, ref.qpos, ref.qvel, ref.time, site_xpos,
-                                       subtree_com, ctrl, xfrc)
+        alive, num_alive = kernel.tick(state, tick, expected_time, Sim(ref.qpos, ref.qvel, site_xpos, subtree_com,
+                                                                       ctrl, xfrc), ref.time)
         alive = alive.copy()
         assert num_alive == alive.sum()
         new_carry, servo, force = ref.jax_tick(tick, layers, carry, episodes, ref.finite(expected_time))
@@ -128,17 +148,17 @@ def test_rollouts_agree_with_the_jax_backend(variant):
 @pytest.mark.slow
 def test_compiled_rollouts_equal_the_tick_by_tick_loop_bit_for_bit(variant):
     """The compiled rollout (each simulation's episode on one thread, MuJoCo stepped from numba) against the
-    numba tick run tick by tick with `Batch.step`: the same results and the same final states, to the bit."""
+    numba tick run tick by tick on the reference's `Batch`: the same results and the same final states, to the
+    bit."""
     name, config, ref, numba_backend, thetas = variant
-    assert numba_backend.sims is not None  # MuJoCo's library was found: the compiled path is what ran
-    tick_by_tick = NativeBackend(config, NUM_ENVS, 1, model=ref.model, tick="numba", compiled=False)
     episodes = ref.episodes(jax.random.split(jax.random.PRNGKey(13), NUM_ENVS))
-    compiled = numba_backend.rollout(thetas, episodes)
-    expected = tick_by_tick.rollout(thetas, episodes)
+    run = numba_backend.run_recorded(thetas, episodes, config.env.num_ticks)
+    compiled = run.result
+    expected = _kernel_tick_by_tick(numba_backend.kernel, ref, thetas, episodes)
     for field in ("total_return", "terms", "length_steps", "diverged"):
         np.testing.assert_array_equal(getattr(compiled, field), getattr(expected, field), err_msg=field)
-    np.testing.assert_array_equal(np.stack([d.qpos for d in numba_backend.sims.datas]), tick_by_tick.qpos)
-    np.testing.assert_array_equal(np.stack([d.qvel for d in numba_backend.sims.datas]), tick_by_tick.qvel)
+    np.testing.assert_array_equal(run.end.qpos, ref.qpos)
+    np.testing.assert_array_equal(run.end.qvel, ref.qvel)
     assert compiled.length_steps.min() < config.env.episode_steps or name == "default"  # falls ended some early
 
 
@@ -146,24 +166,24 @@ def test_compiled_rollouts_on_two_threads_equal_one_thread_bit_for_bit():
     """Threads take the simulations one at a time from a shared counter; which thread runs which simulation
     changes nothing in its results."""
     config = _config("walk_leaky")
-    one = NativeBackend(config, NUM_ENVS, 1, tick="numba")
-    two = NativeBackend(config, NUM_ENVS, 2, model=one.model, tick="numba")
+    one = NativeBackend(config, NUM_ENVS, 1)
+    two = NativeBackend(config, NUM_ENVS, 2, model=one.model)
     thetas = _population(one)
     episodes = one.episodes(jax.random.split(jax.random.PRNGKey(17), NUM_ENVS))
-    expected, got = one.rollout(thetas, episodes), two.rollout(thetas, episodes)
+    one_run, two_run = (b.run_recorded(thetas, episodes, config.env.num_ticks) for b in (one, two))
+    expected, got = one_run.result, two_run.result
     for field in ("total_return", "terms", "length_steps", "diverged"):
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
-    np.testing.assert_array_equal(np.stack([d.qpos for d in two.sims.datas]),
-                                  np.stack([d.qpos for d in one.sims.datas]))
+    np.testing.assert_array_equal(two_run.end.qpos, one_run.end.qpos)
     assert len(set(expected.length_steps.tolist())) > 1  # episodes of different lengths: the hand-out mattered
 
 
 @numba.njit(cache=False)
 def _record_takes(counter, taken):
-    b = native_kernel._take(counter)
+    b = native_ffi.take(counter)
     while b < taken.shape[0]:
         taken[b] += 1
-        b = native_kernel._take(counter)
+        b = native_ffi.take(counter)
 
 
 @numba.njit(parallel=True, cache=False)
@@ -174,7 +194,7 @@ def _take_all(num_workers, counter, taken):
 
 @pytest.mark.parametrize("num_items", [1, 3, 257])
 def test_the_shared_counter_hands_out_every_simulation_once(num_items):
-    with native_kernel._episode_threads(0) as threads:
+    with native_ffi.episode_threads(0) as threads:
         for num_workers in sorted({1, threads, threads + 2}):
             counter, taken = np.zeros(1, np.int64), np.zeros(num_items, np.int64)
             _take_all(num_workers, counter, taken)
@@ -184,102 +204,67 @@ def test_the_shared_counter_hands_out_every_simulation_once(num_items):
 
 def test_the_compiled_physics_steps_as_the_batch_does():
     config = _config("default")
-    backend = NativeBackend(config, 3, 1, tick="numba")
-    episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(2), 3))
-    qpos = backend.initial_qpos(episodes)
-    qvel = np.random.default_rng(0).normal(0.0, 0.2, (3, backend.model.nv))
-    backend.reset(qpos, qvel)
-    backend.sims.reset(qpos, qvel)
-    servo = np.zeros((3, *backend.index.servo_ids.shape))
+    ref = ReferenceBackend(config, 3, 1)
+    sims = native_ffi.Simulations(ref.model, 3, native_ffi.mujoco_functions())
+    episodes = ref.episodes(jax.random.split(jax.random.PRNGKey(2), 3))
+    qpos = ref.initial_qpos(episodes)
+    qvel = np.random.default_rng(0).normal(0.0, 0.2, (3, ref.model.nv))
+    ref.reset(qpos, qvel)
+    sims.reset(qpos, qvel)
+    servo = np.zeros((3, *ref.index.servo_ids.shape))
     servo[:, 0] = 0.5  # some torque (the u0 row)
-    backend.apply(servo, np.zeros((3, 3)))
-    for data in backend.sims.datas:
-        data.ctrl[backend.index.servo_ids[0]] = 0.5
+    ref.apply(servo, np.zeros((3, 3)))
+    for data in sims.datas:
+        data.ctrl[ref.index.servo_ids[0]] = 0.5
+    expected_time = 0.0
     for _ in range(40):
-        backend.batch.step(nstep=2, stage=mujoco.mjtStage.mjSTAGE_VEL)
-    backend.sims.step(40, 2, 1)
-    for field in ("qpos", "qvel", "site_xpos", "subtree_com"):
-        np.testing.assert_array_equal(np.stack([getattr(d, field) for d in backend.sims.datas]),
-                                      backend.batch.bind(field), err_msg=field)
-    assert np.abs(backend.qpos - qpos).max() > 1e-3  # it moved
+        expected_time = ref.step(np.ones(3, bool), expected_time)
+    sims.step(40, config.env.substeps, 1)
+    for field, expected in zip(("qpos", "qvel", "site_xpos", "subtree_com"), (ref.qpos, ref.qvel, *ref.kinematics())):
+        np.testing.assert_array_equal(np.stack([getattr(d, field) for d in sims.datas]), expected, err_msg=field)
+    assert np.abs(ref.qpos - qpos).max() > 1e-3  # it moved
 
 
-@pytest.mark.slow
-def test_nan_in_the_compiled_rollout_is_a_fall_with_the_worst_return():
+def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
+    """A run continued from a saved state (`KernelStart`) in which one simulation's qpos holds a NaN: that one
+    diverges at once, with the worst return; the others go on as in the clean continuation."""
     config = _config("default")
-    backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
+    backend = NativeBackend(config, NUM_ENVS, 1)
     thetas = _population(backend, sigma=0.03)
     episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(5), NUM_ENVS))
-    env, kernel, sims = config.env, backend.kernel, backend.sims
-    backend.reset(backend.initial_qpos(episodes))
-    carry = backend.initial_carry(thetas, episodes)
-    time_at_40 = 0.0
-    for _ in range(40):
-        time_at_40 += env.substeps * env.physics_dt_s  # as the rollout's clock accumulates
-
-    def run(corrupt: bool):
-        state = kernel.start(thetas, carry, episodes)
-        sims.reset(backend.qpos, backend.qvel)
-        kernel.rollout(state, sims, 0, 40, env.substeps, env.physics_dt_s, 1)
-        if corrupt:
-            sims.datas[2].qpos[9] = np.nan
-        kernel.rollout(state, sims, 40, env.num_ticks - 40, env.substeps, env.physics_dt_s, 1, time_at_40)
-        return kernel.result(state, env.substeps)
-
-    clean, corrupted = run(False), run(True)
-    np.testing.assert_array_equal(clean.total_return, backend.rollout(thetas, episodes).total_return)  # one call
+    first = backend.run_recorded(thetas, episodes, 40)
+    clean = backend.run_recorded(thetas, episodes, config.env.num_ticks - 40, start=first.end).result
+    corrupt_qpos = first.end.qpos.copy()
+    corrupt_qpos[2, 9] = np.nan
+    with pytest.warns(RuntimeWarning, match="diverged"):
+        corrupted = backend.run_recorded(thetas, episodes, config.env.num_ticks - 40,
+                                         start=dataclasses.replace(first.end, qpos=corrupt_qpos)).result
     assert bool(corrupted.diverged[2]) and corrupted.total_return[2] == core.WORST_RETURN
-    assert corrupted.length_steps[2] == 40 * env.substeps
+    assert corrupted.length_steps[2] == 40 * config.env.substeps
     others = [0, 1, 3, 4, 5]
     np.testing.assert_array_equal(corrupted.total_return[others], clean.total_return[others])
     assert not corrupted.diverged[others].any() and not clean.diverged.any()
 
 
-@pytest.mark.slow
-def test_without_mujocos_library_the_numba_tick_runs_tick_by_tick(monkeypatch):
+def test_without_mujocos_library_the_native_backend_is_refused(monkeypatch):
     config = _config("default")
-    monkeypatch.setattr(native_kernel, "mujoco_functions", lambda: None)
-    with pytest.warns(RuntimeWarning, match="library was not found"):
-        backend = NativeBackend(config, 2, 1, tick="numba")
-    assert backend.sims is None
-    thetas = _population(backend)[:2]
-    result = backend.rollout(thetas, backend.episodes(jax.random.split(jax.random.PRNGKey(5), 2)), num_ticks=20)
-    assert np.all(result.length_steps > 0)
-
-
-def test_nan_in_one_simulation_is_a_fall_with_the_worst_return():
-    """The same through the tick-by-tick path (an inject hook runs it); the clean run is compiled."""
-    config = _config("default")
-    backend = NativeBackend(config, NUM_ENVS, 1, tick="numba")
-    thetas = _population(backend, sigma=0.03)
-    keys = jax.random.split(jax.random.PRNGKey(5), NUM_ENVS)
-    clean = backend.evaluate(thetas, keys)
-
-    def inject(tick, b):
-        if tick == 40:
-            b.batch.bind("qpos")[2, 9] = np.nan
-
-    episodes = backend.episodes(keys)
-    with pytest.warns(RuntimeWarning, match="diverged"):
-        corrupted = backend.rollout(thetas, episodes, inject=inject)
-    assert bool(corrupted.diverged[2]) and corrupted.total_return[2] == core.WORST_RETURN
-    assert corrupted.length_steps[2] <= 40 * config.env.substeps
-    others = [0, 1, 3, 4, 5]
-    np.testing.assert_array_equal(corrupted.total_return[others], clean.total_return[others])
-    assert not corrupted.diverged[others].any()
+    monkeypatch.setattr(native_ffi, "mujoco_functions", lambda: None)
+    with pytest.raises(RuntimeError, match="library was not found"):
+        NativeBackend(config, 2, 1)
 
 
 @pytest.mark.slow
-def test_recorders_run_the_jax_tick_and_a_bad_tick_name_is_refused():
+def test_the_reference_records_the_jax_carry_and_the_native_tick_picks_the_backend():
     config = config_lib.Config()  # the package defaults
-    backend = NativeBackend(config, 2, 1, tick="numba")
-    thetas = np.stack([np.asarray(backend.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
-    episodes = backend.episodes(jax.random.split(jax.random.PRNGKey(0), 2))
+    reference = make_backend(config, "native", num_envs=2)
+    assert isinstance(reference, ReferenceBackend)  # train.native_tick: jax
+    thetas = np.stack([np.asarray(reference.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
+    episodes = reference.episodes(jax.random.split(jax.random.PRNGKey(0), 2))
     seen = []
-    backend.rollout(thetas, episodes, num_ticks=3, recorder=lambda tick, t, batch, carry: seen.append(carry))
+    reference.rollout(thetas, episodes, num_ticks=3, recorder=lambda tick, t, batch, carry: seen.append(carry))
     assert len(seen) == 3 and isinstance(seen[0], core.Carry)  # the recorder saw the JAX task's carries
-    with pytest.raises(ValueError, match="tick must be 'jax' or 'numba'"):
-        NativeBackend(config, 2, 1, model=backend.model, tick="cuda")
+    numba_config = config_lib.load_config(None, ["train.native_tick=numba"])
+    assert isinstance(make_backend(numba_config, "native", num_envs=2, model=reference.model), NativeBackend)
 
 
 def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):

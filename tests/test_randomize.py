@@ -13,8 +13,9 @@ import pytest
 import mujoco
 
 from hzd_mjx import config as config_lib
-from hzd_mjx.backends import common, native_kernel
+from hzd_mjx.backends import common, native_ffi
 from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.backends.native_reference import ReferenceBackend
 from hzd_mjx.config import ConfigError, RandomizeConfig
 from hzd_mjx.evaluate import cli, robustness, suite
 from hzd_mjx.evaluate.scenarios import Command, Scenario
@@ -171,7 +172,7 @@ def _thetas(config, count: int) -> np.ndarray:
 @pytest.fixture(scope="module")
 def randomized_backend() -> NativeBackend:
     config = config_lib.load_config("smoke", [*RANDOMIZE, "env.episode_steps=60"])
-    return NativeBackend(config, 4, tick="numba")
+    return NativeBackend(config, 4)
 
 
 @pytest.mark.slow
@@ -187,7 +188,7 @@ def test_the_pool_follows_the_episode_keys_and_reaches_the_simulations(randomize
     assert result.total_return[0] == result.total_return[2] and result.total_return[1] == result.total_return[3]
     by_address = {entry.model._address: entry for entry in backend.pool}
     for b, slot in enumerate(slots):
-        entry = by_address[int(backend.sims.pointers[b, native_kernel.P_MODEL])]  # the model simulation b steps
+        entry = by_address[int(backend.sims.pointers[b, native_ffi.P_MODEL])]  # the model simulation b steps
         assert entry is backend.pool[slot] and backend.sims.models[b] is entry.model
         expected = randomize.randomized_model(backend.model, entry.values)
         for name in ("body_mass", "geom_friction", "dof_damping", "actuator_gainprm", "jnt_actfrcrange"):
@@ -206,18 +207,16 @@ def test_the_pool_changes_the_rollouts(randomized_backend):
     assert not np.array_equal(plain.total_return, randomized.total_return)
     backend.use_models([backend.pool[s].model for s in backend.model_slots(keys)])
     np.testing.assert_array_equal(backend.rollout(thetas, backend.episodes(keys)).total_return, randomized.total_return)
-    with pytest.raises(RuntimeError, match="nominal"):
-        backend.rollout(thetas, backend.episodes(keys), recorder=lambda *args: None)
     backend.use_models(None)
 
 
 @pytest.mark.slow
 def test_without_randomization_every_simulation_steps_the_nominal_model(randomized_backend):
     config = config_lib.load_config("smoke", ["env.episode_steps=20"])
-    backend = NativeBackend(config, 2, tick="numba")
+    backend = NativeBackend(config, 2)
     backend.evaluate(_thetas(config, 2), jax.random.split(jax.random.PRNGKey(1), 2))
     assert backend.pool == () and not backend.sims.randomized
-    assert all(int(a) == backend.model._address for a in backend.sims.pointers[:, native_kernel.P_MODEL])
+    assert all(int(a) == backend.model._address for a in backend.sims.pointers[:, native_ffi.P_MODEL])
 
 
 @pytest.mark.slow
@@ -230,7 +229,7 @@ def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
     ticks = 200
     config = config_lib.load_config(None, [*RANDOMIZE, "train.native_tick=numba", f"env.episode_steps={2 * ticks}"])
     mjx_backend = MjxBackend(config)
-    native = NativeBackend(config, 2, 1, model=mjx_backend.model, tick="numba")
+    native = NativeBackend(config, 2, 1, model=mjx_backend.model)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     slots = np.asarray(mjx_backend.model_slots(keys))
     np.testing.assert_array_equal(slots, native.model_slots(keys))
@@ -250,10 +249,10 @@ def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
     assert errors[0] < 0.005 and errors[0] < errors[1], errors
 
 
-def test_the_jax_tick_refuses_randomization():
+def test_the_jax_reference_refuses_randomization():
     config = config_lib.load_config("smoke", RANDOMIZE)
     with pytest.raises(ConfigError, match="env.randomize"):
-        NativeBackend(config, 2, tick="jax")
+        ReferenceBackend(config, 2)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -19,13 +19,16 @@ def resolve_backend(name: str) -> str:
 
 
 def make_backend(config: Config, name: str = "auto", num_envs: int | None = None, model=None):
-    """The backend named (after resolving 'auto'); num_envs is the native batch size (default: population)."""
+    """The backend named (after resolving 'auto'); num_envs is the native batch size (default: population).
+    On native, train.native_tick picks the numba kernel (`NativeBackend`) or the JAX reference
+    (`native_reference.ReferenceBackend`)."""
     name = resolve_backend(name)
     if name == "native":
         from hzd_mjx.backends.native import NativeBackend
+        from hzd_mjx.backends.native_reference import ReferenceBackend
 
-        return NativeBackend(config, num_envs or config.es.population_size, config.train.num_threads, model,
-                             tick=config.train.native_tick)
+        kind = NativeBackend if config.train.native_tick == "numba" else ReferenceBackend
+        return kind(config, num_envs or config.es.population_size, config.train.num_threads, model)
     if name == "mjx":
         from hzd_mjx.backends.mjx import MjxBackend
 

@@ -1,6 +1,6 @@
 """Native-MuJoCo simulation of scenarios at the paper's rates: their recordings and trajectories.
 
-Two ticks run the controller (`TICKS`): "numba", the kernel that trains (`backends.native_kernel`, the
+Two ticks run the controller (`TICKS`): "numba", the kernel that trains (`backends.native_loops`, the
 default), runs a whole batch of scenarios in one compiled call, one simulation per scenario, each with its
 own duration, commands and pushes, and records every control tick into preallocated arrays; "jax", the
 reference (`task.core.Task.tick`), runs the batch vmapped with a Python recorder. Physics and PD run at the
@@ -25,6 +25,7 @@ import mujoco
 from hzd_mjx.backends import common
 from hzd_mjx.kernel.state import I, R
 from hzd_mjx.backends.native import NativeBackend
+from hzd_mjx.backends.native_reference import ReferenceBackend
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate.scenarios import Scenario
 from hzd_mjx.evaluate.trajectory import Trajectory
@@ -40,7 +41,8 @@ def scenario_backend(config: Config, num_envs: int, model: mujoco.MjModel | None
              num_threads: int = 0) -> NativeBackend:
     """One backend (and its compiled tick) per config, batch size, model and tick, reused across runs."""
     model = model if model is not None else common.make_training_model(config)
-    return NativeBackend(config, num_envs, num_threads, model=model, tick=tick)
+    kind = NativeBackend if tick == "numba" else ReferenceBackend  # "jax": the JAX tick, the reference
+    return kind(config, num_envs, num_threads, model=model)
 
 
 def scenario_episode(scenario: Scenario) -> episode_lib.Episode:

@@ -20,7 +20,7 @@ Each module mirrors its JAX namesake one for one and computes the same equations
 
 plus `state` (the packed state and scratch rows: named fields, one list each). The constants both twins
 use (signs, the Bezier degree and binomials, role order, mirror signs) are defined once in `hzd/` and
-read from there. Nothing here imports MuJoCo: `backends/native_kernel.py` runs these functions over a
+read from there. Nothing here imports MuJoCo: `backends/native_loops.py` runs these functions over a
 batch and steps MuJoCo between ticks. The kernel computes in float64 (the network in float32, the step
 clock in float32 as the JAX tick), so the twins agree to float32 rounding (tests/test_kernel_parity.py,
 tests/test_native_kernel.py).

@@ -1,8 +1,8 @@
 """numba's on-disk cache for the kernel, stamped with every source file the compiled code depends on.
 
 numba stamps a cached function with its own file alone, and the kernel's functions inline others from
-across this package, `backends/native_kernel.py` and constants frozen from `hzd/`: an edit to
-kernel/bezier.py would leave a cached `native_kernel._rollout` stale. These locators cache the same
+across this package, `backends/native_ffi.py`, `backends/native_loops.py` and constants frozen from
+`hzd/`: an edit to kernel/bezier.py would leave a cached `native_loops._rollout` stale. These locators cache the same
 functions in the same places as numba's own (NUMBA_CACHE_DIR, the in-tree __pycache__, the user-wide
 cache) with one stamp over all those files, so an edit to any of them recompiles all of them.
 """
@@ -21,7 +21,7 @@ _PACKAGE = pathlib.Path(__file__).resolve().parent.parent  # src/hzd_mjx
 
 def _compiled_sources() -> tuple[pathlib.Path, ...]:
     """The files whose functions are compiled with the kernel's."""
-    return (*sorted((_PACKAGE / "kernel").glob("*.py")), _PACKAGE / "backends" / "native_kernel.py")
+    return (*sorted((_PACKAGE / "kernel").glob("*.py")), *(_PACKAGE / "backends" / name for name in ("native_ffi.py", "native_loops.py")))
 
 
 def _stamped_sources() -> tuple[pathlib.Path, ...]:

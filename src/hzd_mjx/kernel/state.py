@@ -6,7 +6,7 @@ recorded tick is a `RECORD` row.
 Every offset comes from the field lists below, through `Fields`; compiled code reads the frozen tables
 `F` and `I` (a field's first column: `row[F.avg_velocity + 1]`), `F_COLUMNS` and `W` (a field's columns:
 `row[F_COLUMNS.step_start_q]`, `w[W.alpha]`); `R` and `R_COLUMNS` likewise for a recorded tick. The float
-and int fields carry the names of the JAX structs' fields (`native_kernel.pack_carry` relies on it).
+and int fields carry the names of the JAX structs' fields (`backends.native_rows` relies on it).
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ ROBOT = Fields("Robot", (
     ("joint_q", 2 * len(symmetry.LEG_JOINTS)), ("joint_dq", 2 * len(symmetry.LEG_JOINTS)),
     ("foot_pos", 2 * _XYZ), ("com_pos", _XYZ),  # (2, 3) and (3,) of RobotState, flattened
 ))
-# A recording's per-tick row (`backends.native_kernel.Recording.ticks`).
+# A recording's per-tick row (`backends.native_loops.Recording.ticks`).
 RECORD = Fields("Record", (
     ("alive", 1),  # 0/1
     ("stance", 1),  # symmetry.LEFT or RIGHT, after the tick's swap

@@ -2,7 +2,7 @@
 
 `Player` runs the loop `evaluate.runner.simulate` runs in one compiled call, but a tick at a time from
 Python, so that a keyboard (or a viewer) can act between ticks: per control tick it applies the keys
-(`play.keys`) to the rollout state's episode arrays, calls `native_kernel.Kernel.tick` on the MjData's
+(`play.keys`) to the rollout state's episode arrays, calls `native_loops.Kernel.tick` on the MjData's
 arrays, adds the kernel's push force to an external perturbation (the viewer's mouse), and steps the
 physics `substeps` times as the kernel's rollout does (mj_step2, then mj_step1). With no keys pressed it
 gives `simulate`'s trajectory to the bit (tests/test_play.py).
@@ -26,7 +26,7 @@ import numpy as np
 import mujoco
 
 from hzd_mjx.backends import common
-from hzd_mjx.backends import native_kernel as kernel
+from hzd_mjx.backends import native_loops as kernel
 from hzd_mjx.kernel.state import F, I
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate.runner import Recording, make_trajectory
@@ -105,7 +105,7 @@ class Player:
         """The robot at its standing start, the controller started, the schedules from offset_s on."""
         episodes = jax.tree.map(lambda x: x[None], self._schedules(offset_s, command))
         m, d = self.model, self.data
-        mujoco.mj_resetData(m, d)  # as native_kernel.Simulations.reset
+        mujoco.mj_resetData(m, d)  # as native_ffi.Simulations.reset
         d.qpos[:] = np.asarray(self._initial_qpos(episodes), np.float64)[0]
         d.qvel[:] = 0.0
         mujoco.mj_forward(m, d)
@@ -150,9 +150,9 @@ class Player:
         if pressed:
             self._apply_keys(pressed)
         m, d, env = self.model, self.data, self.config.env
-        alive, _ = self.kernel.tick(self.state, self._tick, self._expected_time, d.qpos[None], d.qvel[None],
-                                    np.array([d.time]), d.site_xpos[None], d.subtree_com[None], d.ctrl[None],
-                                    self._push_xfrc)
+        sim = kernel.Sim(d.qpos[None], d.qvel[None], d.site_xpos[None], d.subtree_com[None], d.ctrl[None],
+                         self._push_xfrc)
+        alive, _ = self.kernel.tick(self.state, self._tick, self._expected_time, sim, np.array([d.time]))
         np.add(self.external_xfrc, self._push_xfrc[0], out=d.xfrc_applied)
         alive = bool(alive[0])
         if self.record:
@@ -162,7 +162,7 @@ class Player:
             self.num_falls += 1
             self._restart(self.time_s, self.command)
             return False
-        for _ in range(env.substeps):  # as native_kernel's rollout steps: mj_step2, then mj_step1
+        for _ in range(env.substeps):  # as native_loops' rollout steps: mj_step2, then mj_step1
             mujoco.mj_step2(m, d)
             mujoco.mj_step1(m, d)
         self._expected_time += env.substeps * env.physics_dt_s
