@@ -155,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        written = [training_curve(args.checkpoint, out / CURVE)]
         problem = render_unavailable()
+        written = [training_curve(args.checkpoint, out / CURVE)]
         if problem is None:
             written.append(filmstrip(args.checkpoint, out / FILMSTRIP,
                                      pose_times(args.start_s, args.spacing_s, args.frames), args.width, args.height))
