@@ -101,7 +101,7 @@ def fake_analyze(theta, config, model=None, speed=0.5, eps=2e-3, num_threads=0):
     multipliers = [[float(v), 0.0] for v in sorted(MULTIPLIERS, key=abs, reverse=True)]
     entry = {"speed": speed, "multipliers": multipliers, "max_abs": 0.7, "stable": True, "residual": 0.0}
     return {"method": "full_state", "speed": speed, "eps": eps, "speeds": {f"{speed:g}": entry},
-            "floquet_max_abs": 0.7, "stable": True, "multipliers": multipliers, "fixed_point_residual": 0.0,
+            "max_abs": 0.7, "stable": True, "multipliers": multipliers, "residual": 0.0,
             "data_driven": {}}
 
 
@@ -280,6 +280,30 @@ def test_suite_report_on_the_synthetic_walker(tmp_path, synthetic):
     assert report["limit_cycle"]["scenario"] == "fixed_speed"
     for figure in ("limit_cycles.png", "floquet.png", "push_search.png"):
         assert _is_png(tmp_path / figure)
+
+
+def _conforms(entry: dict, kind) -> bool:
+    """Whether entry has every required key of the TypedDict `kind` and no key it does not name."""
+    return kind.__required_keys__ <= set(entry) <= kind.__required_keys__ | kind.__optional_keys__
+
+
+def test_report_entries_keep_the_schemas_names(tmp_path, synthetic):
+    """Every entry of report.json is its `schema` type: the keys named where the entries are computed."""
+    from hzd_mjx.evaluate import schema
+
+    builtin = scenarios.builtin_scenarios()
+    tasks = suite.plan_tasks([builtin["speed_vx_+0.5"]], {"push_search", "limit_cycle", "floquet"},
+                             suite.EvalSettings(push_high_N=100.0, push_tol_N=5.0))
+    report = suite.run_suite(_context(tmp_path), tasks, progress=False)
+    assert report["errors"] == {}
+    assert _conforms({k: v for k, v in report.items() if k in schema.Report.__annotations__}, schema.Report)
+    for entry in report["scenarios"].values():
+        assert _conforms(entry, schema.ScenarioEntry) and _conforms(entry["tracking_error"], schema.TrackingError)
+    assert _conforms(report["scenarios"]["fixed_speed"]["limit_cycle"], schema.LimitCycle)
+    assert _conforms(report["symmetry"], schema.Symmetry)
+    assert all(_conforms(entry, schema.PushSearchEntry) for entry in report["push_search"].values())
+    assert _conforms(report["floquet"], schema.FloquetEntry)
+    assert report["floquet_max_abs"] == report["floquet"]["max_abs"]
 
 
 def test_suite_batches_by_physics_step_and_task_errors(tmp_path, synthetic):

@@ -13,6 +13,7 @@ periodic stability) as one command, `python -m hzd_mjx.evaluate`.
     plan.py         the tasks of an evaluation (scenarios, push searches, Floquet) and their plan
     suite.py        running the tasks in batches, the Python API (run_suite, evaluate)
     report.py       report.json
+    schema.py       report.json's entries as TypedDicts
     robustness.py   scenarios on randomized models (--randomize), EVAL_RANDOMIZE
     cli.py          the command line
 

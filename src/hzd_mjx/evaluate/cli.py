@@ -43,6 +43,7 @@ RESERVED_NAMES = ("report", "limit_cycles", "floquet", "push_search", "eval_conf
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line's options."""
     parser = ArgumentParser(prog="python -m hzd_mjx.evaluate", description=__doc__.split("\n\n")[0],
                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=help_epilog(HELP_EXAMPLES))
     parser.add_argument("--checkpoint", help="a checkpoint or a training run directory (required)")
@@ -290,6 +291,7 @@ def _run(args: argparse.Namespace, plan: tuple[list, set[str]], loaded: tuple, p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m hzd_mjx.evaluate`: 0 done, 1 some task failed, 2 bad input (one line on stderr)."""
     try:
         args = build_parser().parse_args(argv)
         if args.list:

@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 
+from hzd_mjx.evaluate.schema import Symmetry, TrackingError
 from hzd_mjx.evaluate.trajectory import Trajectory
 from hzd_mjx.robot import names
 
@@ -72,7 +73,7 @@ def per_step_velocity(traj: Trajectory) -> StepVelocity:
     return StepVelocity(np.array(t_start), np.array(t_end), np.array(v), np.array(cmd), np.array(stance, int))
 
 
-def tracking_error(traj: Trajectory, window_s: float, duration_s: float) -> dict:
+def tracking_error(traj: Trajectory, window_s: float, duration_s: float) -> TrackingError:
     """Mean absolute error of per-step vx and vy against the command, over steps whose middle lies
     in the last `window_s` seconds of the scenario (none after a fall).
 
@@ -123,7 +124,8 @@ def _resample_steps(traj: Trajectory, settle_s: float, num_points: int) -> tuple
     return np.reshape(q_steps, shape), np.reshape(dq_steps, shape), np.array(stances, int)
 
 
-def symmetry(traj: Trajectory, settle_s: float, joints: tuple[str, ...] = LIMIT_CYCLE_JOINTS, num_points: int = 50) -> dict:
+def symmetry(traj: Trajectory, settle_s: float, joints: tuple[str, ...] = LIMIT_CYCLE_JOINTS,
+             num_points: int = 50) -> Symmetry:
     """Left/right symmetry of the gait after settle_s: 0 for a perfectly mirrored gait.
 
     Each complete step is resampled on its normalised time (num_points). For every pair of

@@ -74,6 +74,7 @@ class FloquetTask:
 
 
 def task_key(task) -> str:
+    """The key of the task's result: the scenario's name, push_search/<direction>, randomized/<name>, floquet."""
     if isinstance(task, ScenarioTask):
         return task.scenario.name
     if isinstance(task, PushSearchTask):
@@ -85,10 +86,20 @@ def task_key(task) -> str:
 
 def plan_tasks(selected_scenarios: list[Scenario], analyses: set[str], settings: EvalSettings = EvalSettings(),
                randomize_models: int = 0, randomize_seed: int = 0) -> list:
-    """The tasks of the selected scenarios and analyses (a subset of scenarios.ANALYSES), slowest first: push
-    searches, then Floquet, then scenarios, then each selected scenario on randomize_models randomized models
-    when > 0 (drawn from randomize_seed). The limit-cycle analysis runs on the fixed-speed scenario, added if
-    not selected."""
+    """The tasks of a selection, slowest first: push searches, then Floquet, then scenarios, then the
+    scenarios on randomized models. The limit-cycle analysis runs on the fixed-speed scenario, added if not
+    selected.
+
+    Args:
+      selected_scenarios: the scenarios to run.
+      analyses: a subset of scenarios.ANALYSES.
+      settings: the push search's range and resolution, the Floquet map's step.
+      randomize_models: > 0: each selected scenario also on that many randomized models.
+      randomize_seed: the seed those models are drawn from.
+
+    Returns:
+      The tasks (ScenarioTask, PushSearchTask, FloquetTask, RandomizedTask).
+    """
     tasks: list = []
     if "push_search" in analyses:
         tasks += [PushSearchTask(direction, 0.0, settings.push_high_N, settings.push_tol_N)

@@ -11,6 +11,8 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
+from hzd_mjx.evaluate.schema import PushSearchEntry
+
 
 @dataclasses.dataclass(frozen=True)
 class PushSearchResult:
@@ -24,7 +26,7 @@ class PushSearchResult:
     num_calls: int
     history: tuple[tuple[float, bool], ...]  # (force, survived) in call order
 
-    def to_json(self) -> dict:
+    def to_json(self) -> PushSearchEntry:
         """Forces to a micronewton (the probes' binary fractions otherwise print as 184.32000000000002)."""
         bracket = [round(value, 6) if math.isfinite(value) else None for value in self.bracket_N]
         force = None if self.max_force_N is None else round(self.max_force_N, 6)

@@ -15,6 +15,7 @@ from hzd_mjx.evaluate.plan import PushSearchTask, RandomizedTask, ScenarioTask, 
 
 
 def describe_result(key: str, result: dict) -> str:
+    """The one line printed as a task finishes."""
     if "error" in result:
         return f"{key}: ERROR {result['error']}"
     if "survival_rate" in result:
@@ -65,9 +66,9 @@ def _json_safe(value):
 
 
 def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
-    """report.json: header, per-scenario entries, max_push_N, Floquet multipliers, symmetry, the scenarios on
-    randomized models (`randomized`, by scenario name; None without them); `pending` lists
-    the tasks without a result yet (a partial report, written while the suite runs)."""
+    """report.json (`schema.Report` after the header): header, per-scenario entries, max_push_N, Floquet
+    multipliers, symmetry, the scenarios on randomized models (`randomized`, by scenario name; None without
+    them); `pending` lists the tasks without a result yet (a partial report, written while the suite runs)."""
     report = dict(header)
     report["scenarios"] = {task.scenario.name: results[task.scenario.name] for task in tasks
                            if isinstance(task, ScenarioTask) and task.scenario.name in results}
@@ -77,7 +78,7 @@ def build_report(results: dict[str, dict], tasks: list, header: dict) -> dict:
     report["push_search"] = searches or None
     floquet = results.get("floquet")
     report["floquet"] = floquet
-    report["floquet_max_abs"] = floquet.get("floquet_max_abs") if floquet else None
+    report["floquet_max_abs"] = floquet.get("max_abs") if floquet else None
     report["floquet_multipliers"] = floquet.get("multipliers") if floquet else None
     cycle = next((r for r in report["scenarios"].values() if "limit_cycle" in r), None)
     report["limit_cycle"] = cycle["limit_cycle"] if cycle else None

@@ -18,6 +18,7 @@ from hzd_mjx.config import MAX_LATENCY_TICKS, RandomizeConfig
 from hzd_mjx.evaluate import metrics, plots
 from hzd_mjx.evaluate.plan import EvalContext, RandomizedTask, task_key
 from hzd_mjx.evaluate.scenarios import Scenario
+from hzd_mjx.evaluate.schema import RandomizedEntry
 from hzd_mjx.evaluate.trajectory import Trajectory
 from hzd_mjx.robot import randomize
 
@@ -67,7 +68,7 @@ def step_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
     return np.abs(steps.v[keep] - steps.cmd[keep]).reshape(-1, 2)
 
 
-def summarize_randomized(task: RandomizedTask, values: list[dict], trajectories: list[Trajectory]) -> dict:
+def summarize_randomized(task: RandomizedTask, values: list[dict], trajectories: list[Trajectory]) -> RandomizedEntry:
     """A scenario's `randomized` entry from its runs (one trajectory per run) and their drawn values (one dict
     per run: the model's and the run's own)."""
     scenario = task.scenario

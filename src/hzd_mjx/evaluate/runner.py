@@ -232,8 +232,15 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
                    model: mujoco.MjModel | None = None, record_qpos: bool = False, num_threads: int = 0,
                    tick: Tick = "numba", models: Sequence[mujoco.MjModel] | None = None,
                    episode_values: Sequence[dict] | None = None) -> list[Trajectory]:
-    """The `Trajectory` of each scenario's `record_scenarios` run (the same arguments), with qpos kept when
-    record_qpos (for video); each trajectory ends at its fall."""
+    """The `Trajectory` of each scenario's run, each to its end or its fall.
+
+    Args:
+      scenarios, theta, config, model, num_threads, tick, models, episode_values: as `record_scenarios`.
+      record_qpos: keep every tick's qpos in the trajectory (for video).
+
+    Returns:
+      N trajectories, in the order of scenarios.
+    """
     scenarios = list(scenarios)
     recordings = record_scenarios(scenarios, theta, config, model, num_threads, tick, models, episode_values)
     layout = scenario_backend(config, len(scenarios), model, tick, num_threads).index.layout
@@ -242,8 +249,15 @@ def simulate_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
 
 def survives_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Config,
                    model: mujoco.MjModel | None = None, num_threads: int = 0, tick: Tick = "numba") -> np.ndarray:
-    """(N,) bool: which of the scenarios the robot walks to the end without a fall, in one batch (numba
-    tick: nothing recorded; jax tick: `record_scenarios`)."""
+    """Which of the scenarios the robot walks to the end without a fall, in one batch.
+
+    Args:
+      scenarios, theta, config, model, num_threads, tick: as `record_scenarios` (numba tick: nothing is
+        recorded).
+
+    Returns:
+      (N,) bool.
+    """
     scenarios = list(scenarios)
     if tick == "jax":
         return np.array([bool(np.all(np.asarray(r.alive, bool)))

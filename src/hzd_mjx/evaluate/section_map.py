@@ -40,11 +40,12 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from hzd_mjx.kernel import frames
+from hzd_mjx.backends.native_rows import MEMORY_FIELDS
 from hzd_mjx.kernel.state import FLOAT, F
 
-# The controller's continuous memory at a section: fields of the kernel's float state (`kernel.state.FLOAT`).
-MEMORY_FIELDS = ("step_start_q", "step_mirror_q", "velocity_sum", "error_sum", "avg_velocity", "avg_error",
-                 "avg_velocity_prev", "mid_velocity", "mid_velocity_prev", "foot_offset")
+# MEMORY_FIELDS: the controller's continuous memory at a section, fields of the kernel's float state
+# (`kernel.state.FLOAT`), as the one struct-to-row converter reads them.
 MIN_CONTACT_FORCE_N = 1.0  # a contact point carrying less normal force is not a constraint of the section
 
 
@@ -54,8 +55,9 @@ def memory_index() -> np.ndarray:
 
 
 def _yaw(quat: np.ndarray) -> float:
-    w, x, y, z = quat
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    rpy = np.zeros(3)
+    frames.quat_to_rpy(np.ascontiguousarray(quat, np.float64), rpy)
+    return float(rpy[2])
 
 
 def _null_space(rows: np.ndarray, dim: int, rtol: float = 1e-9) -> np.ndarray:
@@ -300,7 +302,18 @@ def newton_fixed_point(return_map: BatchedMap, z0: np.ndarray, steps: np.ndarray
                        max_iters: int = 3) -> ShootingResult:
     """Newton shooting for P(z) = z: z <- z - (DP(z) - I)^-1 (P(z) - z), DP by central differences. Stops at
     residual <= tol, after max_iters steps, or when a step does not lower the residual (the map's rounding
-    floor); returns the best point with its Jacobian."""
+    floor).
+
+    Args:
+      return_map: P, batched (m, k) -> (m, k).
+      z0: (k,) the first guess.
+      steps: (k,) the finite-difference step per coordinate (`batched_jacobian`).
+      tol: the residual |P(z) - z| (infinity norm) that counts as converged.
+      max_iters: Newton steps at most.
+
+    Returns:
+      The best point found, with its residual history and Jacobian.
+    """
     z = np.asarray(z0, float).copy()
     jac, image = batched_jacobian(return_map, z, steps)
     residual = float(np.max(np.abs(image - z)))
@@ -330,10 +343,22 @@ def sorted_eigen(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def step_check(return_map: BatchedMap, z: np.ndarray, steps: np.ndarray, jacobian_at_steps: np.ndarray,
                factors: tuple[float, ...] = (1 / 3, 3.0), num_compared: int = 6, keep: np.ndarray | None = None) -> dict:
-    """The leading multipliers at steps * factor against those at `steps`: {'factors', 'max_abs' per step
-    (steps first), 'max_abs_spread' (the largest |max_abs - max_abs at steps|), 'leading' [[re, im], ...]
-    per step, 'max_difference'} (the largest distance between matched leading multipliers, each of the
-    reference's num_compared largest matched to the nearest)."""
+    """The leading multipliers at steps * factor against those at `steps`.
+
+    Args:
+      return_map: P, batched (m, k) -> (m, k).
+      z: (k,) the fixed point.
+      steps: (k,) the reference finite-difference steps.
+      jacobian_at_steps: (k, k) DP at z with `steps`.
+      factors: the step multiples compared.
+      num_compared: the reference's largest multipliers matched to the nearest at each factor.
+      keep: the coordinates whose block of DP is compared (None: all).
+
+    Returns:
+      {'factors', 'max_abs' per step (steps first), 'max_abs_spread' (the largest |max_abs - max_abs at
+      steps|), 'leading' [[re, im], ...] per step, 'max_difference'} (the largest distance between matched
+      leading multipliers).
+    """
     keep = np.arange(len(z)) if keep is None else np.asarray(keep)
     reference = sorted_eigen(jacobian_at_steps[np.ix_(keep, keep)])[0]
     lead = reference[:num_compared]

@@ -27,6 +27,7 @@ import numpy as np
 from hzd_mjx.config import Config
 from hzd_mjx.evaluate import runner
 from hzd_mjx.evaluate.scenarios import Command, Push, Scenario
+from hzd_mjx.evaluate.schema import FloquetEntry, GaitFloquet, StrideMapCheck
 from hzd_mjx.evaluate.section_map import (
     BatchedMap,
     SectionChart,
@@ -35,6 +36,7 @@ from hzd_mjx.evaluate.section_map import (
     step_check,
 )
 from hzd_mjx.hzd import symmetry
+from hzd_mjx.kernel import frames as kernel_frames
 from hzd_mjx.kernel.state import I
 
 RESIDUAL_TOL = 1e-2  # |P(z*) - z*| (infinity norm, chart units) above which no multipliers are reported
@@ -54,11 +56,24 @@ def _constant_speed(speed: float, duration_s: float) -> Scenario:
 
 def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None, speed: float = 0.5,
                     settle_s: float = 10.0, num_threads: int = 0, phase: float = 0.0):
-    """Walks at `speed` m/s on the numba kernel for settle_s, then to the first Poincare section after it:
-    the tick at `phase` (tau, 0 <= phase < 1) of a right-stance step (phase 0: the tick it begins). Returns
-    (start, period_ticks): the KernelStart (one simulation) entering that tick (its state after the tick
-    before, the controller's memory with it), and one stride (two step times) in control ticks. Raises
-    RuntimeError if the robot falls before it."""
+    """Walks to the first Poincare section after settle_s, on the numba kernel.
+
+    Args:
+      theta: (P,) the policy.
+      config: an evaluation config (`suite.eval_config`).
+      model: the evaluation model with the PD servos; None: the project's model from config.
+      speed: the constant command, m/s.
+      settle_s: s walked before the section.
+      num_threads: threads of the numba batch (0: all cores).
+      phase: tau (0 <= phase < 1) of the right-stance step at the section (0: the tick it begins).
+
+    Returns:
+      (start, period_ticks): the KernelStart (one simulation) entering the section's tick (its state after
+      the tick before, the controller's memory with it), and one stride (two step times) in control ticks.
+
+    Raises:
+      RuntimeError: the robot falls before the section.
+    """
     dt = config.env.control_dt_s
     if not 0.0 <= phase < 1.0:
         raise ValueError(f"walk_to_section: phase must be in [0, 1), got {phase}")
@@ -78,8 +93,20 @@ def walk_to_section(theta: np.ndarray, config: Config, model: mujoco.MjModel | N
 
 def run_from(theta: np.ndarray, config: Config, model: mujoco.MjModel | None, speed: float, start,
              num_ticks: int, num_threads: int = 0):
-    """Continues every simulation of `start` (a KernelStart of m rows) for num_ticks control ticks at a
-    constant command of `speed` m/s, as one numba batch: the KernelRun (no recording)."""
+    """Continues every simulation of a start at a constant command, as one numba batch.
+
+    Args:
+      theta: (P,) the policy.
+      config: an evaluation config.
+      model: the evaluation model (None: the project's).
+      speed: the command, m/s.
+      start: a KernelStart of m simulations (`walk_to_section`, or its rows with perturbed states).
+      num_ticks: control ticks to run.
+      num_threads: threads of the batch (0: all cores).
+
+    Returns:
+      The KernelRun (no recording).
+    """
     count = len(start.qpos)
     episodes = runner.scenario_episodes([_constant_speed(speed, 1.0)] * count)
     return runner.scenario_backend(config, count, model, "numba", num_threads).run_recorded(
@@ -130,8 +157,18 @@ def describe_mode(chart: SectionChart, vector: np.ndarray, count: int = 5) -> li
 
 def chart_map(theta: np.ndarray, config, model: mujoco.MjModel, speed: float, chart: SectionChart, start,
               period_ticks: int, num_threads: int = 0) -> BatchedMap:
-    """The stride map in `chart`'s coordinates as a batched function (m, k) -> (m, k): one numba batch of m
-    simulations, each one stride from its section state. Raises RuntimeError if a perturbed stride falls."""
+    """The stride map in a chart's coordinates.
+
+    Args:
+      theta, config, model, speed, num_threads: as `run_from`.
+      chart: the section chart at the section state.
+      start: the KernelStart at the section (one simulation).
+      period_ticks: one stride in control ticks.
+
+    Returns:
+      A batched map (m, k) -> (m, k): one numba batch of m simulations, each one stride from its section
+      state; it raises RuntimeError if a perturbed stride falls.
+    """
     def return_map(points: np.ndarray) -> np.ndarray:
         states = [chart.state(z) for z in np.atleast_2d(points)]
         rows = start.rows(np.zeros(len(states), int))
@@ -149,7 +186,15 @@ def settle_on_cycle(theta: np.ndarray, config, model: mujoco.MjModel, speed: flo
                     num_threads: int = 0):
     """Walks to a section (`walk_to_section`), then on stride by stride (at most settings.settle_strides) until a
     stride moves the state by at most settings.tol: a slowly settling gait (a multiplier near 1) is still far
-    from its cycle after settle_s. Returns (start, period_ticks, chart at start, strides walked)."""
+    from its cycle after settle_s.
+
+    Args:
+      theta, config, model, speed, num_threads: as `run_from`.
+      settings: the section (settle_s, phase) and the tolerances.
+
+    Returns:
+      (start, period_ticks, the chart at start, strides walked after settle_s).
+    """
     start, period_ticks = walk_to_section(theta, config, model, speed, settings.settle_s, num_threads, settings.phase)
     for settled in range(settings.settle_strides + 1):
         chart = SectionChart(model, start.qpos[0], start.qvel[0], start.fs[0])
@@ -163,7 +208,7 @@ def settle_on_cycle(theta: np.ndarray, config, model: mujoco.MjModel, speed: flo
 
 
 def gait_floquet(theta: np.ndarray, config, model: mujoco.MjModel | None = None, speed: float = 0.5,
-                 settings: FloquetSettings = FloquetSettings(), num_threads: int = 0) -> dict:
+                 settings: FloquetSettings = FloquetSettings(), num_threads: int = 0) -> GaitFloquet:
     """Floquet multipliers of the full-state stride map at `speed` m/s.
 
     Settles on the cycle (`settle_on_cycle`), builds the chart there, finds the fixed point by Newton shooting
@@ -236,13 +281,10 @@ def section_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     height, roll, pitch, yaw (the policy observes the world yaw, so a turned gait is not the same gait),
     every other qpos; pelvis velocity in the heading frame, body angular velocity, every other qvel. SI
     units (m, rad, m/s, rad/s). `section_columns` picks the ones compared."""
-    w, x, y, z = qpos[3:7]
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    c, s = np.cos(yaw), np.sin(yaw)
-    heading_v = [c * qvel[0] + s * qvel[1], -s * qvel[0] + c * qvel[1], qvel[2]]
-    return np.concatenate([[qpos[2], roll, pitch, yaw], qpos[7:], heading_v, qvel[3:]])
+    rpy, heading_v = np.zeros(3), np.zeros(2)
+    kernel_frames.quat_to_rpy(np.ascontiguousarray(qpos[3:7], np.float64), rpy)
+    kernel_frames.heading_velocity(np.ascontiguousarray(qvel[:3], np.float64), rpy[2], heading_v)
+    return np.concatenate([[qpos[2]], rpy, qpos[7:], heading_v, [qvel[2]], qvel[3:]])
 
 
 def section_columns(model) -> np.ndarray:
@@ -297,9 +339,19 @@ def _pushed_scenarios(experiment: StrideExperiment, stride_s: float) -> list[Sce
 
 def record_strides(theta: np.ndarray, config: Config, experiment: StrideExperiment = StrideExperiment(),
                    model=None, num_threads: int = 0) -> StrideData:
-    """Walks at experiment.speed for settle_s + num_strides strides, num_runs + 1 simulations in one numba batch
-    (`runner.record_scenarios`): one unpushed, the others pushed once each. config: an evaluation config
-    (`suite.eval_config`); model: the evaluation model (None: the project's)."""
+    """Records the section states of an unpushed run and of pushed ones, num_runs + 1 simulations in one numba
+    batch (`runner.record_scenarios`).
+
+    Args:
+      theta: (P,) the policy.
+      config: an evaluation config (`suite.eval_config`).
+      experiment: the speed, the pushes and the strides recorded.
+      model: the evaluation model (None: the project's).
+      num_threads: threads of the batch (0: all cores).
+
+    Returns:
+      The StrideData of the runs.
+    """
     stride_s, dt = 2 * config.controller.step_time_s, config.env.control_dt_s
     chosen = _pushed_scenarios(experiment, stride_s)
     recordings = runner.record_scenarios(chosen, theta, config, model, num_threads)
@@ -372,13 +424,20 @@ def _error(error: Exception) -> str:
 
 
 def stride_map_check(theta: np.ndarray, config: Config, model=None, settle_s: dict[str, float] | None = None,
-                     num_threads: int = 0) -> dict:
+                     num_threads: int = 0) -> dict[str, StrideMapCheck]:
     """The data-driven check at each of STRIDE_MAP_SPEEDS: 16 small pushes (10-20 N, 0.1 s) in one numba batch,
     the least-squares stride map's dominant multipliers and the measured stride-by-stride decay of the
-    pushes' deviation, by f"{speed:g}" (an entry {'error': one line} where the gait falls).
+    pushes' deviation.
 
-    settle_s[f"{speed:g}"]: when the pushes begin (s; default 6): where the gait has settled onto its cycle (a
-    fit while it still settles is not the cycle's map), e.g. as long as the full-state map walked."""
+    Args:
+      theta, config, model, num_threads: as `record_strides`.
+      settle_s: by f"{speed:g}", when the pushes begin (s; default 6): where the gait has settled onto its
+        cycle (a fit while it still settles is not the cycle's map), e.g. as long as the full-state map walked.
+
+    Returns:
+      By f"{speed:g}": `fit_stride_map`'s entries with measured_decay_per_stride and num_fell, or
+      {'error': one line} where the gait falls.
+    """
     checks = {}
     for speed in STRIDE_MAP_SPEEDS:
         try:
@@ -393,15 +452,20 @@ def stride_map_check(theta: np.ndarray, config: Config, model=None, settle_s: di
 
 
 def analyze(theta: np.ndarray, config: Config, model=None, speed: float = 0.5, eps: float = 2e-3,
-            num_threads: int = 0) -> dict:
+            num_threads: int = 0) -> FloquetEntry:
     """The report's "floquet" entry: the full-state map (`gait_floquet`) at each of STRIDE_MAP_SPEEDS and
     `speed`, with the step check at `speed` only, and the data-driven check beside it (`stride_map_check`,
     its pushes once the gait has walked as long as the map did).
 
+    Args:
+      theta, config, model, num_threads: as `gait_floquet`.
+      speed: m/s, the speed of the step check and of the headline entries.
+      eps: the finite-difference step (`FloquetSettings.eps`).
+
     Returns:
       {'method': 'full_state', 'speed', 'eps', 'speeds' (by f"{speed:g}": gait_floquet's dict or
-      {'speed', 'error'}), 'floquet_max_abs', 'stable', 'multipliers', 'fixed_point_residual' (those of
-      `speed`), 'data_driven'}.
+      {'speed', 'error'}), 'max_abs', 'stable', 'multipliers', 'residual' (those of `speed`),
+      'data_driven'}: a `schema.FloquetEntry`.
     """
     speeds = {}
     for each in sorted(set(STRIDE_MAP_SPEEDS) | {speed}):
@@ -414,6 +478,6 @@ def analyze(theta: np.ndarray, config: Config, model=None, speed: float = 0.5, e
     stride_s = 2 * config.controller.step_time_s
     settle_s = {key: FLOQUET_SETTLE_S + entry.get("settle_strides", 0) * stride_s for key, entry in speeds.items()}
     return {"method": "full_state", "speed": speed, "eps": eps, "speeds": speeds,
-            "floquet_max_abs": main.get("max_abs"), "stable": main.get("stable"),
-            "multipliers": main.get("multipliers"), "fixed_point_residual": main.get("residual"),
+            "max_abs": main.get("max_abs"), "stable": main.get("stable"),
+            "multipliers": main.get("multipliers"), "residual": main.get("residual"),
             "data_driven": stride_map_check(theta, config, model, settle_s, num_threads)}

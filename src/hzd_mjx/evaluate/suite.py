@@ -43,6 +43,7 @@ from hzd_mjx.evaluate.plan import (
 from hzd_mjx.evaluate.push_search import max_survivable_forces
 from hzd_mjx.evaluate.report import build_report, describe_result, write_atomic, finished_results as finished_results
 from hzd_mjx.evaluate.scenarios import PAPER_CONTROL_DT_S, PAPER_PHYSICS_DT_S, Scenario
+from hzd_mjx.evaluate.schema import FloquetEntry, ScenarioEntry
 from hzd_mjx.evaluate.trajectory import Trajectory, write_csv
 
 ANALYSES, SLOW_ANALYSES = scenarios.ANALYSES, scenarios.SLOW_ANALYSES
@@ -93,7 +94,7 @@ def _config_for(context: EvalContext, scenario: Scenario) -> config_lib.Config:
     return eval_config(context.config, scenario.dt)
 
 
-def summarize(scenario: Scenario, traj: Trajectory) -> dict:
+def summarize(scenario: Scenario, traj: Trajectory) -> ScenarioEntry:
     """The report entry of one run: fell, survived_s, per-step velocity tracking error."""
     return {
         "duration_s": scenario.duration_s,
@@ -123,7 +124,7 @@ def _render(scenario: Scenario, traj: Trajectory, model, physics_dt_s: float, ou
     return {"video": path.name}
 
 
-def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, model=None) -> dict:
+def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, model=None) -> ScenarioEntry:
     """The report entry of one simulated scenario, and its files when context.out_dir is set: <name>.csv,
     <name>.png (and <name>.mp4, limit_cycles.png)."""
     scenario = task.scenario
@@ -145,7 +146,7 @@ def score_scenario(context: EvalContext, task: ScenarioTask, traj: Trajectory, m
     return result
 
 
-def run_floquet(context: EvalContext, task: FloquetTask) -> dict:
+def run_floquet(context: EvalContext, task: FloquetTask) -> FloquetEntry:
     """Floquet multipliers of the gait (`stability.analyze`: the full-state stride map at each of
     `stability.STRIDE_MAP_SPEEDS`, the step check at task.speed, the data-driven stride map beside it); writes
     floquet.png. The numba tick only: the map restarts the kernel from perturbed section states."""
@@ -225,8 +226,18 @@ def run_batch(context: EvalContext, group: list) -> dict[str, dict]:
 
 def run_tasks(context: EvalContext, tasks: list, progress: bool = True, quiet: bool = False,
               on_result: Callable[[str, dict], None] | None = None) -> dict[str, dict]:
-    """Runs the tasks in batches (`batches`) with a progress bar -> {task key: result}; a line per finished
-    task goes to stderr unless quiet, and on_result(task key, result) is called as each finishes."""
+    """Runs the tasks in batches (`batches`).
+
+    Args:
+      context: what every task needs.
+      tasks: the plan's tasks (`plan_tasks`).
+      progress: a progress bar on stderr.
+      quiet: no line per finished task (nor a failed task's traceback) on stderr.
+      on_result: called with (task key, result) as each task finishes.
+
+    Returns:
+      {task key: result}: the task's report entry, or {'error': one line}.
+    """
     from tqdm import tqdm
 
     results: dict[str, dict] = {}
@@ -258,11 +269,21 @@ def reusable_results(tasks: list, done: dict[str, dict]) -> dict[str, dict]:
 
 def run_suite(context: EvalContext, tasks: list, header: dict | None = None, progress: bool = True,
               quiet: bool = False, done: dict[str, dict] | None = None) -> dict:
-    """Runs the tasks, writes <out_dir>/report.json (and push_search.png) and returns the report; with
-    out_dir None, only returns it. The report's "run" entry says which tick ran, in which batches, and the
-    wall time. done: results of tasks that need not run again (`finished_results` of an interrupted run's
-    report). While the suite runs, report.json holds what has finished so far (its `pending` lists the rest),
-    rewritten atomically after every task."""
+    """Runs the tasks and writes <out_dir>/report.json (and push_search.png); with out_dir None, writes nothing.
+    While the suite runs, report.json holds what has finished so far (its `pending` lists the rest), rewritten
+    atomically after every task.
+
+    Args:
+      context: what every task needs (out_dir among it).
+      tasks: the plan's tasks (`plan_tasks`).
+      header: the report's first entries (the checkpoint, how it was evaluated).
+      progress, quiet: as `run_tasks`.
+      done: results of tasks that need not run again (`finished_results` of an interrupted run's report).
+
+    Returns:
+      The report (`build_report`), with "run": the tick, the batches, the threads, the resumed tasks and the
+      wall time.
+    """
     start = time.perf_counter()
     out = pathlib.Path(context.out_dir) if context.out_dir is not None else None
     if out is not None:
