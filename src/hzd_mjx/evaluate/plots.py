@@ -168,10 +168,21 @@ def plot_multipliers(multipliers: dict[str, list], path: str | pathlib.Path) -> 
 
 def plot_training(records: list[dict], path: str | pathlib.Path, physics_dt_s: float | list[float] | None = None,
                   title: str = "", stage_starts: tuple[tuple[int, str], ...] | list = ()) -> pathlib.Path:
-    """The training curve of a run (`rundir.read_metrics`): the population's mean and best episode
-    return and its mean episode length per generation (in s when physics_dt_s is given: one step for
-    all records or one per record), against generations and cumulative samples. stage_starts: (generation,
-    label) pairs, each drawn as a dashed line where a stage of a multi-stage training begins."""
+    """The training curve of a run: the population's mean and best episode return and its mean episode length
+    per generation, against generations and cumulative samples.
+
+    Args:
+      records: the run's metrics records (`rundir.read_metrics`).
+      path: the PNG to write.
+      physics_dt_s: episode lengths in s with this physics step (one for all records or one per record);
+        None: in steps.
+      title: the figure's title.
+      stage_starts: (generation, label) pairs, each drawn as a dashed line where a stage of a multi-stage
+        training begins.
+
+    Returns:
+      path.
+    """
     if not records:
         raise ValueError("plot_training: the run has no metrics records")
     generation = np.array([r["generation"] for r in records])

@@ -42,10 +42,20 @@ def eval_models(nominal, num_models: int, seed: int, ranges: RandomizeConfig = E
 
 def run_draws(num_models: int, seed: int, physics_dt_s: float, substeps: int,
               ranges: RandomizeConfig = EVAL_RANDOMIZE) -> list[tuple[dict, dict]]:
-    """Per model i, (its run's drawn values {RUN_QUANTITIES: value}, the Episode fields that apply them
-    (`runner.with_values`)), from NumPy's SeedSequence (seed mod 2^64, i, 1), a stream apart from the model's:
-    the latency in whole physics steps of physics_dt_s (the value reported), at most MAX_LATENCY_TICKS control
-    ticks of substeps steps; the noise scale and a uint32 noise seed."""
+    """Each run's own draws, from NumPy's SeedSequence (seed mod 2^64, i, 1), a stream apart from the model's:
+    the latency in whole physics steps (the value reported), the noise scale and a uint32 noise seed.
+
+    Args:
+      num_models: the runs, one per model.
+      seed: the draws' seed.
+      physics_dt_s: the physics step the latency is a whole number of.
+      substeps: physics steps per control tick (the latency is at most MAX_LATENCY_TICKS ticks).
+      ranges: the ranges drawn from.
+
+    Returns:
+      Per model i, (its run's drawn values {RUN_QUANTITIES: value}, the Episode fields that apply them
+      (`runner.with_values`)).
+    """
     draws = []
     for i in range(num_models):
         rng = np.random.default_rng([seed % 2**64, i, 1])

@@ -39,7 +39,18 @@ TICKS: tuple[str, ...] = ("numba", "jax")
 @functools.lru_cache(maxsize=8)
 def scenario_backend(config: Config, num_envs: int, model: mujoco.MjModel | None, tick: str = "jax",
              num_threads: int = 0) -> NativeBackend:
-    """One backend (and its compiled tick) per config, batch size, model and tick, reused across runs."""
+    """One backend (and its compiled tick) per config, batch size, model and tick, reused across runs.
+
+    Args:
+      config: an evaluation config.
+      num_envs: the batch size.
+      model: the model with the PD servos; None: the project's model from config.
+      tick: "numba" (`NativeBackend`) or "jax" (the reference backend).
+      num_threads: numba tick: threads (0: all cores).
+
+    Returns:
+      The backend.
+    """
     model = model if model is not None else common.make_training_model(config)
     kind = NativeBackend if tick == "numba" else ReferenceBackend  # "jax": the JAX tick, the reference
     return kind(config, num_envs, num_threads, model=model)
@@ -270,5 +281,5 @@ def survives_batch(scenarios: Sequence[Scenario], theta: np.ndarray, config: Con
 
 def simulate(scenario: Scenario, theta: np.ndarray, config: Config, model: mujoco.MjModel | None = None,
              record_qpos: bool = False, tick: Tick = "numba") -> Trajectory:
-    """Runs one scenario with the policy theta (P,); stops at a fall. `simulate_batch` of one."""
+    """One scenario's `Trajectory`, to its end or its fall: `simulate_batch` of one (the same arguments)."""
     return simulate_batch([scenario], theta, config, model, record_qpos, tick=tick)[0]

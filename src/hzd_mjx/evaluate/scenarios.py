@@ -202,6 +202,7 @@ def load_scenario(path_or_name: str | pathlib.Path) -> Scenario:
 
 
 def constant_speed(name: str, vx: float, vy: float, duration_s: float, pushes: tuple[Push, ...] = ()) -> Scenario:
+    """A scenario named `name` of duration_s at one command (vx, vy), m/s, with the pushes."""
     return Scenario(name, duration_s, (Command(0.0, vx, vy),), pushes)
 
 

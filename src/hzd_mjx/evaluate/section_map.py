@@ -3,9 +3,9 @@
 The state at a Poincare section (the start of a right-stance step: the controller's steps are time-triggered,
 so one stride is 2 step times of control ticks) is the whole of what the next stride depends on: every qpos
 coordinate but the neutral ones (plane position x and y: a shifted gait is the same gait; not yaw, which the
-policy observes, so a turned gait is not: `SectionChart(turn_neutral=True)` for a controller that does not),
-every qvel, and the controller's continuous memory (`MEMORY_FIELDS`: the carried step-end posture, the step
-velocity sums and averages, the foot-placement offsets).
+policy observes, so a turned gait is not), every qvel, and the controller's continuous memory
+(`MEMORY_FIELDS`: the carried step-end posture, the step velocity sums and averages, the foot-placement
+offsets).
 
 Perturbations respect the closed chains and the contacts: `SectionChart` perturbs along an orthonormal basis
 of the tangent space of the constraint manifold at the section state and projects the perturbed
@@ -16,9 +16,9 @@ state x*:
     - every contact point that carries a normal force keeps its normal distance (no further penetration, no
       lift-off), and its contact velocity is zero (no slip): the rigid-contact reading of MuJoCo's soft
       contact, which is what a stance foot on the floor is;
-    - the neutral directions are left out: x and y translation (with turn_neutral also rotation about the
-      world vertical), and the spin of a ball-jointed rod about its own axis (Cassie's Achilles rods: no constraint holds it and it
-      moves no other body; it would show as a multiplier just below 1 that says nothing about the gait).
+    - the neutral directions are left out: x and y translation, and the spin of a ball-jointed rod about its
+      own axis (Cassie's Achilles rods: no constraint holds it and it moves no other body; it would show as a
+      multiplier just below 1 that says nothing about the gait).
 Velocities are perturbed in the null space of the velocity constraints (equality rows and the three rows of
 each force-carrying contact point). Memory coordinates are perturbed one by one. A coordinate that the next
 step start overwrites gives a zero column (a multiplier 0), which is what it is.
@@ -27,9 +27,9 @@ Why this and not perturbing qpos entries: a perturbed Cassie knee that leaves it
 stance foot pushed into the floor, starts the stride with a large constraint force impulse that the real gait
 never sees; the Jacobian would then mix the gait's dynamics with MuJoCo's constraint stabilisation.
 
-The image of a stride is read back in the same chart: its plane position is aligned with x*'s (with
-turn_neutral also its yaw, rotating its world-frame velocity with it), its configuration difference from x* (`mj_differentiatePos`) and
-velocity difference are projected orthogonally onto the tangent basis, and its memory difference taken.
+The image of a stride is read back in the same chart: its plane position is aligned with x*'s, its
+configuration difference from x* (`mj_differentiatePos`) and velocity difference are projected orthogonally
+onto the tangent basis, and its memory difference taken.
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from hzd_mjx.kernel import frames
 from hzd_mjx.backends.native_rows import MEMORY_FIELDS
 from hzd_mjx.kernel.state import FLOAT, F
 
@@ -52,12 +51,6 @@ MIN_CONTACT_FORCE_N = 1.0  # a contact point carrying less normal force is not a
 def memory_index() -> np.ndarray:
     """(km,) the float-state indices of MEMORY_FIELDS, in order."""
     return np.concatenate([np.arange(FLOAT[name].start, FLOAT[name].stop) for name in MEMORY_FIELDS])
-
-
-def _yaw(quat: np.ndarray) -> float:
-    rpy = np.zeros(3)
-    frames.quat_to_rpy(np.ascontiguousarray(quat, np.float64), rpy)
-    return float(rpy[2])
 
 
 def _null_space(rows: np.ndarray, dim: int, rtol: float = 1e-9) -> np.ndarray:
@@ -86,10 +79,8 @@ class SectionChart:
     """
 
     def __init__(self, model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, fs: np.ndarray,
-                 memory: np.ndarray | None = None, min_contact_force_N: float = MIN_CONTACT_FORCE_N,
-                 turn_neutral: bool = False):
+                 memory: np.ndarray | None = None, min_contact_force_N: float = MIN_CONTACT_FORCE_N):
         self.model = model
-        self.turn_neutral = turn_neutral
         self.qpos0, self.qvel0, self.fs0 = (np.array(a, float) for a in (qpos, qvel, fs))
         self.memory = memory_index() if memory is None else np.asarray(memory, int)
         # The step's velocity sums are charted as the mean velocity they add up to (m/s): / the samples at x*.
@@ -159,15 +150,9 @@ class SectionChart:
         return dense[rows].copy(), self.data.efc_pos[rows].copy()
 
     def _neutral_rows(self) -> np.ndarray:
-        """(2 or 3, nv): x and y translation, and with turn_neutral rotation about the world vertical (the
-        free joint's angular dofs are in the body frame: world z there is the third row of the body's
-        rotation); then the rods' spin rows."""
-        rows = np.zeros((3 if self.turn_neutral else 2, self.model.nv))
+        """(2 + ns, nv): x and y translation, then the rods' spin rows."""
+        rows = np.zeros((2, self.model.nv))
         rows[0, 0] = rows[1, 1] = 1.0
-        if self.turn_neutral:
-            rotation = np.zeros(9)
-            mujoco.mju_quat2Mat(rotation, self.qpos0[3:7])
-            rows[2, 3:6] = rotation.reshape(3, 3)[2]
         return np.vstack([rows, self._spin_rows()])
 
     def _spin_rows(self) -> np.ndarray:
@@ -242,15 +227,9 @@ class SectionChart:
         return qpos, qvel, fs
 
     def coordinates(self, qpos: np.ndarray, qvel: np.ndarray, fs: np.ndarray) -> np.ndarray:
-        """Chart coordinates (k,) of a section state, after aligning its plane position (and with turn_neutral
-        its yaw) with x*'s."""
+        """Chart coordinates (k,) of a section state, after aligning its plane position with x*'s."""
         qpos, qvel = np.array(qpos, float), np.array(qvel, float)
-        turn = _yaw(self.qpos0[3:7]) - _yaw(qpos[3:7]) if self.turn_neutral else 0.0
-        c, s = np.cos(turn), np.sin(turn)
-        rotated = np.zeros(4)
-        mujoco.mju_mulQuat(rotated, np.array([np.cos(turn / 2), 0.0, 0.0, np.sin(turn / 2)]), qpos[3:7])
-        qpos[:2], qpos[3:7] = self.qpos0[:2], rotated
-        qvel[:2] = c * qvel[0] - s * qvel[1], s * qvel[0] + c * qvel[1]
+        qpos[:2] = self.qpos0[:2]
         difference = np.zeros(self.model.nv)
         mujoco.mj_differentiatePos(self.model, difference, 1.0, self.qpos0, qpos)
         return np.concatenate([self.position_basis.T @ difference, self.velocity_basis.T @ (qvel - self.qvel0),

@@ -75,12 +75,24 @@ def _tracking_camera(model, body: str):
 
 def render_video(model, qpos: np.ndarray, rate_hz: float, path: str | pathlib.Path, fps: float = 30.0,
                  width: int = 640, height: int = 480, track_body: str | None = None, effects: bool = False) -> pathlib.Path:
-    """Writes an MP4 of the poses `qpos` (T, nq) of `model` (a mujoco.MjModel), sampled at
-    `rate_hz`, played in real time.
+    """Writes an MP4 of a run's poses, played in real time.
 
-    The camera follows `track_body` (default: Cassie's pelvis; body 1 if the model has no such
-    body). `effects` turns shadows and reflections on (slow without a GPU). Raises
-    RenderUnavailable when no OpenGL backend works, ValueError for bad arguments.
+    Args:
+      model: the mujoco.MjModel the poses are of.
+      qpos: (T, nq) the poses.
+      rate_hz: the poses' sample rate.
+      path: the MP4 to write.
+      fps: the video's frame rate.
+      width, height: the frames' size, pixels.
+      track_body: the body the camera follows (default: Cassie's pelvis; body 1 if the model has none).
+      effects: shadows and reflections (slow without a GPU).
+
+    Returns:
+      path.
+
+    Raises:
+      RenderUnavailable: no OpenGL backend works.
+      ValueError: bad arguments.
     """
     import imageio.v2 as imageio
     import mujoco
