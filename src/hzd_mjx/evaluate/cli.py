@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--randomize-seed", type=int, default=0, metavar="S",
                         help="seed of the randomized models (default 0)")
     parser.add_argument("--push-probes", type=int, default=4,
-                        help="numba tick: forces probed per direction and round of the push search (default 4)")
+                        help="forces probed per direction and round of the push search (default 4)")
     parser.add_argument("--csv-hz", type=float, default=200.0, help="CSV sample rate, >= 100 (default 200)")
     parser.add_argument("--push-max-N", type=float, default=300.0, help="upper end of the push search (default 300)")
     parser.add_argument("--push-tol-N", type=float, default=1.0, help="push search resolution (default 1)")
