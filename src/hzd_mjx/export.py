@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hzd_mjx.backends import native_rows
 from hzd_mjx.config import Config
 from hzd_mjx.hzd import policy as policy_lib
 from hzd_mjx.hzd.controller import ControllerState
@@ -30,9 +31,6 @@ from hzd_mjx.kernel import policy as kernel_policy
 from hzd_mjx.kernel.state import FLOAT, INT, ROBOT, SCRATCH, W
 from hzd_mjx.types import PDTargets, RobotState
 
-_CONTROLLER_FIELDS = {field.name for field in dataclasses.fields(ControllerState)}
-_INT_FIELDS = {"stance", "step_count", "mid_captured"}
-
 
 class State(NamedTuple):
     """One robot's controller between ticks: the kernel's rows and the latest decoded policy outputs."""
@@ -43,12 +41,7 @@ class State(NamedTuple):
 
     def controller_state(self) -> ControllerState:
         """The state as the JAX struct, of NumPy arrays and Python numbers."""
-        values = {}
-        for name in _CONTROLLER_FIELDS - {"params"}:
-            table, row = (INT, self.ist) if name in _INT_FIELDS else (FLOAT, self.row)
-            value = row[table[name]]
-            values[name] = value.copy() if value.size > 1 else value[0].item()
-        values["mid_captured"] = bool(values["mid_captured"])
+        values = native_rows.controller_values(self.row, self.ist)
         p = self.params
         return ControllerState(**values, params=ControllerParams(
             alpha_free=p[ALPHA_FREE].reshape(NUM_ROLE, NUM_FREE_COEFFS), kd=p[KD].copy(), kfp=p[KFP].copy(),
@@ -57,11 +50,7 @@ class State(NamedTuple):
 
 def state_of(controller_state: ControllerState) -> State:
     """A `ControllerState` (JAX or NumPy leaves) packed as the kernel's rows."""
-    row, ist = np.zeros(FLOAT.size), np.zeros(INT.size, np.int64)
-    for name in _CONTROLLER_FIELDS - {"params"}:
-        table, target = (INT, ist) if name in _INT_FIELDS else (FLOAT, row)
-        target[table[name]] = np.asarray(getattr(controller_state, name), np.float64).reshape(-1)
-    ist[INT["alive"]] = 1
+    row, ist = native_rows.pack_controller(controller_state)
     p = controller_state.params
     params = np.concatenate([np.asarray(x, np.float64).reshape(-1) for x in (p.alpha_free, p.kd, p.kfp, p.kt)])
     return State(row, ist, params)
