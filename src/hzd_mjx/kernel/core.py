@@ -3,14 +3,18 @@ modules as `task.core.Task.tick` composes the JAX ones: the backend's finite che
 Eq. (15) termination, the policy inputs' noise, the controller, the PD torque the reward scores, the servo
 controls, the push, the reward terms and totals.
 
-`KernelSpec` holds everything constant (`make_spec`): its scalars (`KernelConfig`) and arrays
+`KernelSpec` holds everything constant (`make_spec`): its scalars (`KernelConfig`, derived from the
+configuration's dataclasses: a new scalar option reaches the kernel as `cfg.<its name>`) and arrays
 (`KernelTables`).
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
-from typing import NamedTuple
+import typing
+from typing import Any, Callable, NamedTuple
 
 import numba
 import numpy as np
@@ -26,43 +30,46 @@ from hzd_mjx.task import reward as reward_lib
 _XYZ = 3
 
 
-class KernelConfig(NamedTuple):
-    """The kernel's scalars, named after the configuration's keys (a struct of scalars: free to pass)."""
+# The configuration's sections whose scalars (bool, int and float fields) the kernel reads, under their names.
+_SECTIONS = ("env", "controller", "policy", "reward")
+_SCALAR_TYPES = (bool, int, float)
+# The kernel's scalars that are not a configuration scalar of their name: (name, type, value of a Config).
+_DERIVED: tuple[tuple[str, type, Callable[[Config], Any]], ...] = (
+    ("pelvis_height_low_m", float, lambda c: c.env.pelvis_height_range_m[0]),
+    ("pelvis_height_high_m", float, lambda c: c.env.pelvis_height_range_m[1]),
+    ("nominal_end", bool, lambda c: c.controller.step_end_posture == "nominal"),
+    ("step_means_derivative", bool, lambda c: c.controller.lateral_derivative == "step_means"),
+    ("leak", bool, lambda c: bool(c.controller.width_leak or c.controller.lean_leak)),
+)
+_MODEL_SCALARS = (("pelvis_body", int),)  # the model's pelvis body id
 
-    # env (EnvConfig).
-    control_dt_s: float
-    physics_dt_s: float
-    max_abs_angle_rad: float
-    pelvis_height_low_m: float
-    pelvis_height_high_m: float
-    min_foot_distance_m: float
-    pelvis_body: int  # the model's pelvis body id
-    # controller (ControllerConfig).
-    step_time_s: float
-    touchdown_height_m: float
-    touchdown_swap: bool
-    nominal_end: bool  # step_end_posture == "nominal"
-    width_leak: float
-    lean_leak: float
-    leak: bool  # width_leak or lean_leak
-    step_means_derivative: bool  # lateral_derivative == "step_means"
-    foot_placement_ramp: float
-    ankle_offset_rad: float
-    # policy (PolicyConfig).
-    mirror_observation: bool
-    # reward (RewardConfig).
-    vx_scale: float
-    vy_scale: float
-    height_scale: float
-    height_target_m: float
-    torque_scale: float
-    com_scale: float
-    orientation_scale: float
-    angvel_scale: float
-    foot_distance_target_m: float
-    foot_distance_scale: float
-    step_velocity_scale: float
-    alive_bonus: float
+
+def _config_scalars() -> tuple[tuple[str, str, type], ...]:
+    """(section, name, type) of every scalar field of the `_SECTIONS` dataclasses, in field order."""
+    section_types = typing.get_type_hints(Config)
+    found = []
+    for section in _SECTIONS:
+        hints = typing.get_type_hints(section_types[section])
+        found += [(section, f.name, hints[f.name]) for f in dataclasses.fields(section_types[section])
+                  if hints[f.name] in _SCALAR_TYPES]
+    return tuple(found)
+
+
+_CONFIG_SCALARS = _config_scalars()
+
+
+def _kernel_config_type() -> type:
+    names = [name for _, name, _ in _CONFIG_SCALARS] + [name for name, _, _ in _DERIVED] + [n for n, _ in _MODEL_SCALARS]
+    if len(set(names)) != len(names):
+        raise TypeError(f"kernel config: a scalar name is used twice: {sorted(n for n in names if names.count(n) > 1)}")
+    kernel_config = collections.namedtuple("KernelConfig", names, module=__name__)
+    kernel_config.__doc__ = ("The kernel's scalars (a struct of scalars: free to pass): every bool, int and float "
+                             "field of the configuration's env, controller, policy and reward sections under its "
+                             "name, the `_DERIVED` values, and the model's pelvis body id.")
+    return kernel_config
+
+
+KernelConfig = _kernel_config_type()
 
 
 class KernelTables(NamedTuple):
@@ -99,21 +106,9 @@ def _indices(x) -> np.ndarray:
 
 def make_config(cfg: Config, pelvis_body: int) -> KernelConfig:
     """The kernel's scalars of a configuration, on a model whose pelvis body has id pelvis_body."""
-    env, ctl, rew = cfg.env, cfg.controller, cfg.reward
-    return KernelConfig(
-        control_dt_s=float(env.control_dt_s), physics_dt_s=float(env.physics_dt_s),
-        max_abs_angle_rad=float(env.max_abs_angle_rad), pelvis_height_low_m=float(env.pelvis_height_range_m[0]),
-        pelvis_height_high_m=float(env.pelvis_height_range_m[1]), min_foot_distance_m=float(env.min_foot_distance_m),
-        pelvis_body=int(pelvis_body),
-        step_time_s=float(ctl.step_time_s), touchdown_height_m=float(ctl.touchdown_height_m),
-        touchdown_swap=bool(ctl.touchdown_swap), nominal_end=ctl.step_end_posture == "nominal",
-        width_leak=float(ctl.width_leak), lean_leak=float(ctl.lean_leak), leak=bool(ctl.width_leak or ctl.lean_leak),
-        step_means_derivative=ctl.lateral_derivative == "step_means", foot_placement_ramp=float(ctl.foot_placement_ramp),
-        ankle_offset_rad=float(ctl.ankle_offset_rad), mirror_observation=bool(cfg.policy.mirror_observation),
-        **{name: float(getattr(rew, name)) for name in (
-            "vx_scale", "vy_scale", "height_scale", "height_target_m", "torque_scale", "com_scale", "orientation_scale",
-            "angvel_scale", "foot_distance_target_m", "foot_distance_scale", "step_velocity_scale", "alive_bonus")},
-    )
+    values = {name: kind(getattr(getattr(cfg, section), name)) for section, name, kind in _CONFIG_SCALARS}
+    values.update({name: kind(value(cfg)) for name, kind, value in _DERIVED})
+    return KernelConfig(**values, pelvis_body=int(pelvis_body))
 
 
 def _spec(cfg: Config, policy_net: Policy, pelvis_body: int, **model_tables: np.ndarray) -> KernelSpec:
