@@ -90,8 +90,8 @@ def test_the_kernel_reads_the_shared_constants_from_hzd():
     np.testing.assert_array_equal(jbezier.BINOMIALS, [math.comb(jbezier.DEGREE, k) for k in range(jbezier.NUM_COEFFS)])
     assert regulators.TORSO_PITCH_SIGN is jregulators.TORSO_PITCH_SIGN
     assert regulators.PLACEMENT_ROLL_SIGN is jregulators.PLACEMENT_ROLL_SIGN
-    np.testing.assert_array_equal(symmetry._FLIP, jsymmetry.MIRROR_SIGNS)
-    np.testing.assert_array_equal(controller._OBS_SIGNS, jpolicy.MIRROR_SIGNS)
+    np.testing.assert_array_equal(symmetry.FLIP, jsymmetry.MIRROR_SIGNS)
+    np.testing.assert_array_equal(controller.OBS_SIGNS, jpolicy.MIRROR_SIGNS)
     assert frames.MIN_COS_PITCH is jframes.MIN_COS_PITCH
 
 

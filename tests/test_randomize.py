@@ -235,7 +235,7 @@ def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
     np.testing.assert_array_equal(slots, native.model_slots(keys))
     assert [entry.values for entry in mjx_backend.pool] == [entry.values for entry in native.pool]
     varying = {jax.tree_util.keystr(path) for i, (path, _) in enumerate(jax.tree_util.tree_flatten_with_path(
-        mjx_backend.mjx_model)[0]) if i in mjx_backend._pool.varying}
+        mjx_backend.mjx_model)[0]) if i in mjx_backend.model_pool.varying}
     assert {".body_mass", ".geom_friction", ".dof_damping", ".actuator_gainprm", ".jnt_actfrcrange"} <= varying
     episodes = native.episodes(keys)
     thetas = _thetas(config, 2)

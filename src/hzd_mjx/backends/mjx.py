@@ -85,18 +85,19 @@ class MjxBackend:
         self.mjx_model = mjx.put_model(self.model)
         # env.randomize's model quantities: the native backend's pool (same seed, same models), as batched fields.
         self.pool = common.make_pool(self.config, self.model)
-        self._pool = ModelPool.of(self.mjx_model, [entry.model for entry in self.pool]) if self.pool else None
+        # The pool as batched mjx.Model fields (`ModelPool`: the varying leaves stacked); None without a pool.
+        self.model_pool = ModelPool.of(self.mjx_model, [entry.model for entry in self.pool]) if self.pool else None
         self._evaluate = jax.jit(self.rollout_fn)
         self.num_diverged = 0
 
     def model_slots(self, keys: jax.Array) -> jax.Array:
         """(N,) int32: the pool model of each reset key's episode (`task.episode.model_slot`); zeros without a pool."""
-        if self._pool is None:
+        if self.model_pool is None:
             return jnp.zeros(keys.shape[0], jnp.int32)
         return common.batch_model_slots(keys, len(self.pool))
 
     def _model(self, slot: jax.Array | None) -> mjx.Model:
-        return self.mjx_model if self._pool is None or slot is None else self._pool.model(slot)
+        return self.mjx_model if self.model_pool is None or slot is None else self.model_pool.model(slot)
 
     # -----------------------------------------------------------------------------------------
     def _robot(self, data: mjx.Data, tick: jax.Array):

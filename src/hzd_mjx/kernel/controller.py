@@ -21,7 +21,7 @@ from hzd_mjx.kernel import bezier, frames, observation as observation_lib, param
 from hzd_mjx.kernel.state import F, F_COLUMNS, I, W
 
 _MOTORS = np.array(sym.MOTOR_IN_JOINTS, np.int64)
-_OBS_SIGNS = np.asarray(MIRROR_SIGNS, np.float64)
+OBS_SIGNS = np.asarray(MIRROR_SIGNS, np.float64)  # `hzd.policy.MIRROR_SIGNS` in float64, frozen by numba
 _PAIR = 2
 _XYZ = 3
 
@@ -148,7 +148,7 @@ def observation(cfg, row, stance, command, rpy, rates, noise, input_low, input_s
         out[k] += noise[k]
     if cfg.mirror_observation and stance == sym.LEFT:
         for k in range(out.shape[0]):
-            out[k] = out[k] * _OBS_SIGNS[k]
+            out[k] = out[k] * OBS_SIGNS[k]
     policy.normalise(out, input_low, input_span)
 
 

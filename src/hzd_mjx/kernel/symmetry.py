@@ -12,7 +12,7 @@ import numpy as np
 
 from hzd_mjx.hzd.symmetry import MIRROR_SIGNS, NUM_LEG_MOTORS, NUM_ROLE_PER_LEG, RIGHT
 
-_FLIP = np.asarray(MIRROR_SIGNS, np.float64)
+FLIP = np.asarray(MIRROR_SIGNS, np.float64)  # `hzd.symmetry.MIRROR_SIGNS` in float64, frozen by numba
 _L, _R = NUM_LEG_MOTORS, NUM_ROLE_PER_LEG
 
 
@@ -27,7 +27,7 @@ def mirror(q):
     """q <- T q, in place, for one motor-joint vector (10,)."""
     for j in range(_L):
         left, right = q[j], q[_L + j]
-        q[j], q[_L + j] = _FLIP[j] * right, _FLIP[j] * left
+        q[j], q[_L + j] = FLIP[j] * right, FLIP[j] * left
 
 
 @numba.njit(cache=True, inline="always")
@@ -37,7 +37,7 @@ def joints_to_role(q, stance, role):
         if stance == RIGHT:
             role[j], role[_R + j] = q[_L + j], q[j]
         else:  # the mirrored robot's, whose right leg is stance
-            role[j], role[_R + j] = _FLIP[j] * q[j], _FLIP[j] * q[_L + j]
+            role[j], role[_R + j] = FLIP[j] * q[j], FLIP[j] * q[_L + j]
 
 
 @numba.njit(cache=True, inline="always")
@@ -48,12 +48,12 @@ def role_to_joints(role, stance, q):
         if stance == RIGHT:
             q[j], q[_L + j] = role[_R + j], role[j]
         else:
-            q[j], q[_L + j] = _FLIP[j] * role[j], _FLIP[j] * role[_R + j]
+            q[j], q[_L + j] = FLIP[j] * role[j], FLIP[j] * role[_R + j]
 
 
 @numba.njit(cache=True, inline="always")
 def swap_roles(role, out):
     """The role coordinates (8,) of the same posture after the legs swap roles: [st, sw] -> [F sw, F st]."""
     for j in range(_R):
-        out[j] = _FLIP[j] * role[_R + j]
-        out[_R + j] = _FLIP[j] * role[j]
+        out[j] = FLIP[j] * role[_R + j]
+        out[_R + j] = FLIP[j] * role[j]
