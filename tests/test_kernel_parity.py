@@ -373,3 +373,20 @@ def test_the_cache_stamp_covers_every_compiled_source():
         locator = function._cache._impl._locator
         assert type(locator) in numba_cache.LOCATORS, function
         assert locator.get_source_stamp() == numba_cache.source_stamp()
+
+
+def test_the_kernel_config_holds_every_scalar_of_the_config_sections():
+    """`core.make_config` derives the kernel's scalars from the config dataclasses: each bool, int and float
+    field of env, controller, policy and reward under its name and type, and the derived values."""
+    config = config_lib.load_config("walk", ["controller.step_end_posture=nominal", "controller.width_leak=0.2"])
+    kernel_config = core.make_config(config, 3)
+    count = 0
+    for section in ("env", "controller", "policy", "reward"):
+        for name, value in vars(getattr(config, section)).items():
+            if isinstance(value, (bool, int, float)):
+                assert getattr(kernel_config, name) == value and type(getattr(kernel_config, name)) is type(value), name
+                count += 1
+    assert count >= 40
+    assert kernel_config.pelvis_body == 3 and kernel_config.nominal_end and kernel_config.leak
+    assert (kernel_config.pelvis_height_low_m, kernel_config.pelvis_height_high_m) == tuple(config.env.pelvis_height_range_m)
+    assert kernel_config.step_means_derivative == (config.controller.lateral_derivative == "step_means")
