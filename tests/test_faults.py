@@ -1,4 +1,5 @@
-"""Faults while training: SIGKILL at random moments (also mid-checkpoint), a full disk during a checkpoint write.
+"""Faults while training: SIGKILL at random moments (also mid-checkpoint), a full disk (injected during a checkpoint
+write, and a real one where a small tmpfs can be mounted).
 
 Nothing is lost: every resume starts from the newest complete checkpoint, at most train.checkpoint_every
 generations are redone, a half-written checkpoint (orbax's `gen_NNNNNN.orbax-checkpoint-tmp`) is never loaded
@@ -14,6 +15,7 @@ import json
 import os
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -119,9 +121,9 @@ def test_sigkill_at_random_moments_loses_nothing(tmp_path):
 
 
 @pytest.mark.slow
-def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capsys):
-    """ENOSPC injected where orbax commits the written temporary directory: one line, exit 1, the previous
-    checkpoint intact and used by --resume."""
+def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capfd):
+    """ENOSPC injected where orbax commits the written temporary directory: one line on fd 2 and nothing else (no
+    traceback logged by orbax's threads), exit 1, the previous checkpoint intact and used by --resume."""
     from orbax.checkpoint._src.path import atomicity
 
     finalize = atomicity.AtomicRenameTemporaryPath.finalize
@@ -135,7 +137,7 @@ def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capsys):
     run_dir = tmp_path / "run"
     command = ["--no-progress", "--config", "smoke", "--run-dir", str(run_dir), *TINY[:-1], "train.num_generations=6"]
     assert main(command) == 1
-    lines = capsys.readouterr().err.strip().splitlines()
+    lines = capfd.readouterr().err.strip().splitlines()
     assert len(lines) == 1, lines
     assert lines[0].startswith(f"error: training failed: checkpoint: {run_dir / 'gen_000004'}: cannot be written"), lines
     assert "No space left on device" in lines[0]
@@ -144,7 +146,46 @@ def test_full_disk_during_a_checkpoint_write(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", finalize)  # space freed
     assert main([*command, "--resume"]) == 0
-    out = capsys.readouterr().out
+    out = capfd.readouterr().out
     assert "resumed from generation 2" in out
     assert checkpoint.load_params(run_dir)[2]["generation"] == 6
     assert _temporaries(run_dir) == []
+
+
+def _mount_tmpfs(path, size_kb: int, remount: bool = False) -> bool:
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        return False
+    options = f"{'remount,' if remount else ''}size={size_kb}k"
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True).returncode == 0
+
+
+@pytest.mark.slow
+def test_a_really_full_disk_stops_the_run_with_one_line(tmp_path):
+    """A run directory on a 600 KB tmpfs fills up: exit 1 and one line on stderr (whichever write fails: a checkpoint,
+    metrics.jsonl or TensorBoard's events), the newest complete checkpoint intact; with more space --resume ends
+    the run. Needs root (mount); skipped elsewhere."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if not _mount_tmpfs(disk, 600):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        run_dir = disk / "run"
+        command = [sys.executable, "-m", "hzd_mjx.train", "--no-progress", "--config", "smoke", "--run-dir", str(run_dir),
+                   *TINY[:-1], "train.num_generations=300"]
+        env = dict(os.environ, JAX_PLATFORMS="cpu")
+        full = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+        assert full.returncode == 1, full.stderr[-3000:]
+        lines = full.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: training failed: "), full.stderr[-3000:]
+        assert "No space left on device" in lines[0]
+        newest = CheckpointManager(run_dir).generations()[-1]
+        assert checkpoint.load_params(run_dir)[2]["generation"] == newest  # intact: its hashes verify
+
+        assert _mount_tmpfs(disk, 8192, remount=True)  # space freed
+        resumed = subprocess.run([*command[:-1], f"train.num_generations={newest + 4}", "--resume"], capture_output=True,
+                                 text=True, env=env, timeout=600)
+        assert resumed.returncode == 0, resumed.stderr[-3000:]
+        assert f"resumed from generation {newest}" in resumed.stdout
+        assert checkpoint.load_params(run_dir)[2]["generation"] == newest + 4
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)

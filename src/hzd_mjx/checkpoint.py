@@ -22,7 +22,9 @@ Multi-process runs: only process 0 should save; any process may read (or use
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import logging
 import pathlib
 import re
 import shutil
@@ -108,6 +110,22 @@ def _checkpointer() -> ocp.Checkpointer:
         metadata=ocp.JsonCheckpointHandler(multiprocessing_options=options),
     )
     return ocp.Checkpointer(handler, multiprocessing_options=options)
+
+
+def _drop_orbax_records(record: logging.LogRecord) -> bool:
+    return "orbax" not in record.pathname
+
+
+@contextlib.contextmanager
+def _orbax_errors_raised_not_logged():
+    """orbax's own log records (its threads log a failed write with a traceback) are dropped meanwhile: the
+    error is raised to the caller, who reports it in one line."""
+    logger = logging.getLogger("absl")
+    logger.addFilter(_drop_orbax_records)
+    try:
+        yield
+    finally:
+        logger.removeFilter(_drop_orbax_records)
 
 
 def _is_checkpoint_dir(path: pathlib.Path) -> bool:
@@ -246,7 +264,8 @@ class CheckpointManager:
         path = self.path(generation)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         try:
-            _checkpointer().save(path.resolve(), args=ocp.args.Composite(**items))
+            with _orbax_errors_raised_not_logged():
+                _checkpointer().save(path.resolve(), args=ocp.args.Composite(**items))
         except (OSError, ValueError) as error:  # a full disk: OSError from files, ValueError from tensorstore
             reason = str(error).splitlines()[0][:200] if str(error) else ""
             raise CheckpointError(f"checkpoint: {path}: cannot be written ({type(error).__name__}: {reason}); "

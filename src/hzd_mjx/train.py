@@ -19,12 +19,13 @@ Exit status: 0 done, 1 training failed, 2 bad input (options, config, checkpoint
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 import time
 
 from hzd_mjx import config as config_lib
-from hzd_mjx import rundir, usage
+from hzd_mjx import lost_process, rundir, usage
 from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
 
 DEFAULT_CPU_PRESET = "recipe"  # configs/recipe.yaml: stages and gates, ends at the first passing checkpoint
@@ -155,12 +156,29 @@ def check_run_dir(run_dir: pathlib.Path, resume: bool, writer: bool) -> list[int
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs the command; returns its exit status. In a multi-process run a failing process ends at once
+    (`os._exit`, after flushing): JAX's shutdown barrier would wait for processes that no longer answer."""
+    status = _main(argv)
+    if status != 0 and _joined_several_processes():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _joined_several_processes() -> bool:
+    jax = sys.modules.get("jax")
+    return jax is not None and jax.distributed.is_initialized()
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         check_distributed(args)
         if args.coordinator:
             from hzd_mjx.es import distributed
 
+            lost_process.guard_stderr(args.num_processes, args.process_id)
             distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         config, run_dir = resolve_config(args)
         complete = check_run_dir(run_dir, bool(args.resume), writer=args.process_id == 0)
@@ -181,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     try:
         records = trainer.run(progress=not args.no_progress)
+    except lost_process.LostProcess as error:
+        print(error, file=sys.stderr)
+        return usage.EXIT_FAILURE
     except (CheckpointError, OSError) as error:
         print(f"error: training failed: {error}", file=sys.stderr)
         return usage.EXIT_FAILURE

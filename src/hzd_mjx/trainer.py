@@ -125,6 +125,8 @@ class Trainer:
             self.state, saved_config, metadata = self.manager.restore_latest(template=self.state, num_params=self.policy.num_params)
             self.key = self.state["key"]
             self.say(f"resumed from generation {metadata['generation']} in {self.run_dir}")
+            if metadata.get("num_processes", jax.process_count()) != jax.process_count():
+                self.say(distributed.describe_split(config.es.population_size, jax.process_count(), metadata["num_processes"]))
             self.progress = curriculum.from_metadata(metadata)
             if self.progress.index >= max(len(self.stages), 1):
                 raise config_lib.ConfigError(f"config: --resume: the checkpoint is in stage {self.progress.index + 1}, "
@@ -223,7 +225,7 @@ class Trainer:
             return None
         es_state = self.state["es"]
         metadata = {"best_return": float(es_state.best_fitness), "backend": self.backend_name,
-                    **curriculum.to_metadata(self.progress)}
+                    "num_processes": jax.process_count(), **curriculum.to_metadata(self.progress)}
         if record is not None:
             metadata["mean_return"] = record["mean_return"]
         return self.manager.save(self.generation, self.state, es_state.mean, config_lib.to_dict(self.config), metadata)
@@ -375,14 +377,17 @@ def _backend_settings(config: Config) -> tuple:
 
 
 class _MetricsWriter:
-    """metrics.jsonl (one JSON object per generation) and TensorBoard scalars in run_dir/tensorboard."""
+    """metrics.jsonl (one JSON object per generation) and TensorBoard scalars in run_dir/tensorboard.
+
+    Both are flushed by `write` in the calling thread, so that a write error (a full disk) is raised there.
+    TensorBoard's writer thread does not flush: it would die of the error, and its full queue then block the run."""
 
     def __init__(self, run_dir: pathlib.Path):
         self.file = open(run_dir / METRICS_FILE, "a")
         try:
             from tensorboardX import SummaryWriter
 
-            self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
+            self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"), flush_secs=_THREAD_FLUSH_S)
         except ImportError:  # pragma: no cover - tensorboardX is a dependency
             self.tensorboard = None
 
@@ -393,16 +398,21 @@ class _MetricsWriter:
             for key, value in record.items():
                 if key != "generation" and isinstance(value, (int, float)):
                     self.tensorboard.add_scalar(key, value, record["generation"])
+            self.tensorboard.flush()
 
     def write_gate(self, result: dict) -> None:
         if self.tensorboard is not None:
             self.tensorboard.add_scalar("gate/num_pass", result["num_pass"], result["generation"])
             self.tensorboard.add_scalar("gate/passed", int(result["passed"]), result["generation"])
+            self.tensorboard.flush()
 
     def close(self) -> None:
         self.file.close()
         if self.tensorboard is not None:
             self.tensorboard.close()
+
+
+_THREAD_FLUSH_S = 7 * 24 * 3600  # TensorBoard's writer thread flushes every this many seconds (a week: in effect never)
 
 
 class _NoProgress:

@@ -11,7 +11,8 @@ identical tell, so all processes hold the same state without sending parameters 
     generation = es.make_split_generation_fn(strategy, evaluate_fn)
     state, metrics = generation(key, state, params)
 
-Keys are per member, so any contiguous split evaluates exactly what one process would.
+Keys are per member, so any contiguous split evaluates exactly what one process would. A process
+that stops answering makes the collectives here raise `lost_process.LostProcess` on the others.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hzd_mjx import lost_process
 from hzd_mjx.config import ConfigError
 
 AXIS = "pop"
@@ -88,11 +90,30 @@ def process_slice(tree: Any, process_index: int | None = None, num_processes: in
     return jax.tree.map(lambda leaf: leaf[process_index * share : (process_index + 1) * share], tree)
 
 
+def describe_split(population_size: int, num_processes: int, saved_num_processes: int) -> str:
+    """The line a resume prints when the process count differs from the checkpoint's: how the population is split."""
+    return (f"--resume: the checkpoint was trained by {saved_num_processes} process(es), now {num_processes}: "
+            f"each evaluates {population_size // num_processes} of the {population_size} members")
+
+
+def _collective(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """fn(*args, **kwargs), a collective over the processes; a peer's closed connection raises LostProcess."""
+    try:
+        return fn(*args, **kwargs)
+    except Exception as error:
+        lost = lost_process.lost_from_collective(error, jax.process_count(), jax.process_index())
+        if lost is None:
+            raise
+        raise lost from error
+
+
 def gather_members(local: Any) -> Any:
-    """Concatenates every process's member slices in process order: (N/K, ...) -> (N, ...) on all processes."""
+    """Concatenates every process's member slices in process order: (N/K, ...) -> (N, ...) on all processes.
+
+    Raises lost_process.LostProcess when another process stopped answering."""
     if jax.process_count() == 1:
         return jax.tree.map(np.asarray, local)
-    return jax.tree.map(np.asarray, multihost_utils.process_allgather(local, tiled=True))
+    return jax.tree.map(np.asarray, _collective(multihost_utils.process_allgather, local, tiled=True))
 
 
 def broadcast_state(state: Any) -> Any:
@@ -103,4 +124,4 @@ def broadcast_state(state: Any) -> Any:
     """
     if jax.process_count() == 1:
         return state
-    return multihost_utils.broadcast_one_to_all(state)
+    return _collective(multihost_utils.broadcast_one_to_all, state)
