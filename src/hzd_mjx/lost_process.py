@@ -22,7 +22,8 @@ import sys
 import time
 
 # A runtime log line: glog's prefix (severity, MMDD hh:mm:ss.micros, thread id) and a source file of the
-# distributed runtime. Only these are held back; every other byte passes through as it comes.
+# distributed runtime. From such a line on, output is held back (at most _HOLD_S, unless the fatal report follows);
+# until one comes, every byte passes through as it comes.
 _RUNTIME_LINE = re.compile(rb"^[IWEF]\d{4} \d\d:\d\d:\d\d\.\d+\s+\d+ (?:coordination_service\w*|preemption_\w+|client|service)"
                            rb"\.(?:cc|h):\d+\]", re.MULTILINE)
 _FATAL = b"Terminating process because the JAX distributed service detected fatal errors"
