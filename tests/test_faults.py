@@ -189,3 +189,26 @@ def test_a_really_full_disk_stops_the_run_with_one_line(tmp_path):
         assert checkpoint.load_params(run_dir)[2]["generation"] == newest + 4
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+# TensorBoard's events file on a full disk: its flush fails (writes only fill the file's buffer).
+_TENSORBOARD_DISK_FULL = """import errno, os, sys
+from tensorboardX import record_writer
+def full(self):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+record_writer.RecordWriter.flush = full
+from hzd_mjx.train import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_a_full_disk_under_tensorboard_stops_the_run_with_one_line(tmp_path):
+    """TensorBoard's events cannot be written: the run stops at the first generation with one line and exit 1, not
+    a traceback from TensorBoard's writer thread and a run blocked on its queue."""
+    run_dir = tmp_path / "run"
+    command = [sys.executable, "-c", _TENSORBOARD_DISK_FULL, "--no-progress", "--config", "smoke", "--run-dir", str(run_dir),
+               *TINY[:-1], "train.num_generations=6"]
+    result = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=300)
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert result.stderr.strip().splitlines() == ["error: training failed: [Errno 28] No space left on device"], result.stderr[-3000:]

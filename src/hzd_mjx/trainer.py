@@ -379,15 +379,15 @@ def _backend_settings(config: Config) -> tuple:
 class _MetricsWriter:
     """metrics.jsonl (one JSON object per generation) and TensorBoard scalars in run_dir/tensorboard.
 
-    Both are flushed by `write` in the calling thread, so that a write error (a full disk) is raised there.
-    TensorBoard's writer thread does not flush: it would die of the error, and its full queue then block the run."""
+    Both are written and flushed by `write` in the calling thread, so that a write error (a full disk) is raised
+    there."""
 
     def __init__(self, run_dir: pathlib.Path):
         self.file = open(run_dir / METRICS_FILE, "a")
         try:
-            from tensorboardX import SummaryWriter
+            from hzd_mjx.events import ScalarWriter
 
-            self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"), flush_secs=_THREAD_FLUSH_S)
+            self.tensorboard = ScalarWriter(run_dir / "tensorboard")
         except ImportError:  # pragma: no cover - tensorboardX is a dependency
             self.tensorboard = None
 
@@ -410,9 +410,6 @@ class _MetricsWriter:
         self.file.close()
         if self.tensorboard is not None:
             self.tensorboard.close()
-
-
-_THREAD_FLUSH_S = 7 * 24 * 3600  # TensorBoard's writer thread flushes every this many seconds (a week: in effect never)
 
 
 class _NoProgress:
