@@ -8,6 +8,7 @@ that turns the runtime's abort report into that line is tested on its own, on a 
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -122,6 +123,26 @@ def test_a_resume_with_another_process_count_says_how_the_population_is_split(tm
     assert f"resumed from generation {NUM_GENERATIONS}" in out
     assert "--resume: the checkpoint was trained by 2 process(es), now 1: each evaluates 4 of the 4 members" in out
     assert CheckpointManager(run_dir).generations()[-1] == NUM_GENERATIONS + 2
+
+
+@pytest.mark.slow
+def test_a_two_process_run_records_the_whole_populations_metrics(tmp_path, env, straight):
+    """metrics.jsonl of two processes holds what one process records for the same run: the whole population's
+    returns, episode lengths and samples, not process 0's share."""
+    generations = 6
+    _completed(_start(tmp_path / "one", env, 1, extra=(f"train.num_generations={generations}",)))
+    compared = ("generation", "mean_return", "max_return", "mean_length_steps", "samples", "diverged", "mean_episode_s")
+
+    def records(run_dir):
+        lines = (run_dir / "metrics.jsonl").read_text().splitlines()[:generations]
+        return [{k: v for k, v in json.loads(line).items() if k in compared or k.startswith("reward/")} for line in lines]
+
+    two, one = records(straight), records(tmp_path / "one")
+    assert len(two) == len(one) == generations
+    for record_two, record_one in zip(two, one):
+        assert record_two.keys() == record_one.keys()
+        for key in record_one:
+            assert record_two[key] == pytest.approx(record_one[key], rel=1e-6, abs=1e-9), (record_one["generation"], key)
 
 
 # What JAX 0.9.2's runtime wrote to fd 2 of process 1 when the coordinator (process 0) was SIGKILLed, shortened.

@@ -44,10 +44,10 @@ def generation_record(metrics: dict, config: Config, wall_s: float, compile_s: f
     and max return, mean episode length (physics steps and s), divergences, samples (physics steps of living
     robots, all processes), wall_s (the generation alone), samples_per_s, compile_s and the mean reward terms.
 
-    metrics: the generation program's metrics, with the rollouts' aux under 'eval' (`summarise`)."""
+    metrics: the generation program's metrics, with the whole population's rollout aux under 'eval' (`summarise`)."""
     metrics = dict(metrics)
     aux = jax.tree.map(np.asarray, metrics.pop("eval"))
-    samples = float(aux["length_steps"].sum()) * config.es.episodes_per_member * jax.process_count()
+    samples = float(aux["length_steps"].sum()) * config.es.episodes_per_member
     record: dict[str, Any] = {k: float(np.asarray(v)) for k, v in metrics.items()}
     record.update(
         generation=int(record["generation"]),

@@ -130,7 +130,8 @@ def make_split_generation_fn(strategy: OpenAIES, evaluate_fn: Callable, *, jit_e
     evaluate_fn(keys (n, 2), population (n, P)) -> (fitness (n,), aux) sees only this process's
     n = N / num_processes members. jit_evaluate: True for a jittable evaluate_fn (sharded over
     `mesh`, default all local devices); False for a host evaluator, which then gets numpy arrays.
-    metrics['eval'] is this process's aux.
+    metrics['eval'] is the whole population's aux, members in order (each process's share gathered), so
+    every process records, and decides stage changes from, the same numbers.
     """
     ask_fn, tell_fn = make_ask_tell_fns(strategy)
     num_processes = jax.process_count()
@@ -149,6 +150,8 @@ def make_split_generation_fn(strategy: OpenAIES, evaluate_fn: Callable, *, jit_e
         local_keys, local_population = distributed.process_slice((keys, population))
         local_fitness, aux = evaluate(local_keys, local_population)
         fitness = distributed.gather_members(np.asarray(local_fitness, np.float32))
+        if num_processes > 1:
+            aux = distributed.gather_members(jax.tree.map(np.asarray, aux))
         state, metrics = tell_fn(population, fitness, state, params)
         return state, {**metrics, "eval": aux}
 
