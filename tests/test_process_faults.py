@@ -115,6 +115,25 @@ def test_a_killed_process_stops_the_other_with_one_line_and_resume_loses_nothing
     assert _sha(run_dir) == _sha(straight)  # bit for bit
 
 
+@pytest.mark.slow  # 4 training processes
+def test_a_signal_to_one_process_stops_both_at_the_same_generation(tmp_path, env, straight):
+    run_dir = tmp_path / "run"
+    processes = _start(run_dir, env, 2)
+    deadline = time.time() + 600
+    while not CheckpointManager(run_dir).generations() and time.time() < deadline:
+        assert all(p.poll() is None for p in processes), _finish(processes)
+        time.sleep(0.01)
+    processes[1].send_signal(signal.SIGTERM)  # Ctrl-C or SIGTERM reaches the process it was sent to only
+    results = _finish(processes, timeout_s=STOP_WITHIN_S)
+    for status, out, err in results:
+        assert status == 0, (out[-1500:], err[-1500:])
+    assert "stop requested on another process" in results[0][1]
+    assert CheckpointManager(run_dir).generations()[-1] < NUM_GENERATIONS, "the run ended before the signal"
+
+    _completed(_start(run_dir, env, 2, resume=True))
+    assert _sha(run_dir) == _sha(straight)  # the checkpoint at the stop continues bit for bit
+
+
 @pytest.mark.slow
 def test_a_resume_with_another_process_count_says_how_the_population_is_split(tmp_path, env, straight):
     run_dir = tmp_path / "run"

@@ -116,6 +116,16 @@ def gather_members(local: Any) -> Any:
     return jax.tree.map(np.asarray, _collective(multihost_utils.process_allgather, local, tiled=True))
 
 
+def any_process(*flags: bool) -> tuple[bool, ...]:
+    """Each flag OR-ed over the processes: the same answer on every process (called by all at the same point).
+
+    Raises lost_process.LostProcess when another process stopped answering."""
+    if jax.process_count() == 1:
+        return tuple(bool(flag) for flag in flags)
+    gathered = gather_members(np.asarray([flags], np.int32))  # (num_processes, len(flags))
+    return tuple(bool(value) for value in gathered.any(axis=0))
+
+
 def broadcast_state(state: Any) -> Any:
     """Process 0's copy of `state` on every process.
 
