@@ -180,6 +180,30 @@ def test_partial_checkpoints_are_never_picked_up(tmp_path):
         assert checkpoint.resolve_checkpoint(tmp_path) == manager.path(1)
 
 
+def test_an_older_layout_is_restored_through_its_converter(tmp_path):
+    strategy, params = es.make_es(ESConfig(population_size=8, sigma=0.1, sigma_decay=0.5, sigma_min=0.01), NUM_PARAMS)
+    state = training_state(4)["es"]
+    # The ES state as the code before the schedules' counts held it: optax.adamw's state and the values.
+    old = es.LegacyESState(mean=state.mean, opt_state=state.opt_state.inner_state, sigma=jnp.float32(0.025),
+                           learning_rate=jnp.float32(0.01), generation=jnp.int32(5), best_fitness=state.best_fitness,
+                           best_member=state.best_member)
+    manager = CheckpointManager(tmp_path / "run")
+    manager.save(5, {"es": old, "key": jax.random.key(1)}, old.mean, CONFIG)
+    template = {"es": strategy.init(jnp.zeros(NUM_PARAMS), params), "key": jax.random.key(0)}
+    with pytest.raises(CheckpointError, match="template does not match"):
+        manager.restore_latest(template)
+    layout = ({"es": strategy.legacy_template(), "key": jax.random.key(0)},
+              lambda restored: {**restored, "es": strategy.from_legacy(restored["es"], params)})
+    restored, _, _ = manager.restore_latest(template, layouts=[layout])
+    assert jax.tree.structure(restored) == jax.tree.structure(template)
+    new = restored["es"]
+    assert int(new.sigma_count) == 2 and float(strategy.sigma(new)) == np.float32(0.025)  # 0.1 * 0.5 ** 2
+    assert int(new.generation) == 5 and int(new.learning_rate_count) == 0
+    assert_trees_equal(new.opt_state.inner_state, state.opt_state.inner_state)
+    np.testing.assert_array_equal(new.mean, state.mean)
+    assert_trees_equal(checkpoint.restore(manager.path(5), template, layouts=[layout])[0], restored)
+
+
 def test_params_only_checkpoint_and_template_mismatch(tmp_path):
     manager = CheckpointManager(tmp_path / "params_only")
     mean = np.linspace(-1, 1, 50, dtype=np.float32)

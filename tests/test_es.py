@@ -7,6 +7,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from hzd_mjx import es
@@ -139,6 +140,47 @@ def test_ask_is_antithetic_and_sigma_lr_decay_to_minimum():
         rates.append(float(metrics["learning_rate"]))
     np.testing.assert_allclose(sigmas, [0.5, 0.25, 0.125, 0.1], rtol=1e-6)
     np.testing.assert_allclose(rates, [0.2, 0.1, 0.05, 0.04], rtol=1e-6)
+
+
+def test_a_decaying_schedule_reaches_its_end_value_and_stays():
+    schedule = es.make_schedule(0.5, 0.5, 0.1)
+    np.testing.assert_allclose(schedule(jnp.arange(8)), [0.5, 0.25, 0.125, 0.1, 0.1, 0.1, 0.1, 0.1], rtol=1e-6)
+    np.testing.assert_array_equal(es.make_schedule(0.02, 1.0, 0.001)(jnp.arange(3)), np.float32(0.02))  # constant: bit for bit
+    strategy, params = make(population_size=4, num_params=3, sigma=0.3, sigma_decay=0.9, sigma_min=0.2, learning_rate=0.1,
+                            learning_rate_decay=0.5, learning_rate_min=0.01)
+    state = strategy.init(jnp.zeros(3), params)
+    sigmas, rates = [], []
+    for generation in range(12):
+        population, state = strategy.ask(jax.random.key(generation), state, params)
+        state, metrics = strategy.tell(population, jnp.arange(4.0), state, params)
+        sigmas.append(float(metrics["sigma"]))
+        rates.append(float(metrics["learning_rate"]))
+    np.testing.assert_allclose(sigmas[:5], [0.3, 0.27, 0.243, 0.2187, 0.2], rtol=1e-5)
+    np.testing.assert_allclose(rates[:5], [0.1, 0.05, 0.025, 0.0125, 0.01], rtol=1e-5)
+    assert sigmas[4:] == [sigmas[4]] * 8 and rates[4:] == [rates[4]] * 8
+    assert int(state.sigma_count) == 12 and float(strategy.sigma(state)) == sigmas[-1]
+    restarted = strategy.restart(state, sigma=True)
+    assert float(strategy.sigma(restarted)) == np.float32(0.3) and int(restarted.learning_rate_count) == 12
+
+
+def test_the_update_is_optax_adamw_on_the_es_gradient():
+    # The ES gradient g = (1 / (N sigma)) sum_i w_i eps_i fed to optax.adamw with the same schedule and
+    # constants gives the same means, step by step.
+    num_params, n = 5, 6
+    strategy, params = make(population_size=n, num_params=num_params, sigma=0.1, learning_rate=0.05,
+                            learning_rate_decay=0.8, learning_rate_min=0.02, weight_decay=0.3)
+    reference = optax.adamw(es.make_schedule(0.05, 0.8, 0.02), b1=0.9, b2=0.999, eps=1e-8, weight_decay=0.3)
+    mean = jnp.linspace(-1.0, 1.0, num_params)
+    state, opt_state = strategy.init(mean, params), reference.init(mean)
+    for generation in range(4):
+        population, state = strategy.ask(jax.random.key(generation), state, params)
+        fitness = -jnp.sum(population**2, axis=1)
+        eps = (population - mean) / 0.1
+        grad = es.loss_weights(fitness) @ eps / (n * 0.1)
+        updates, opt_state = reference.update(grad, opt_state, mean)
+        mean = optax.apply_updates(mean, updates)
+        state, _ = strategy.tell(population, fitness, state, params)
+        np.testing.assert_allclose(state.mean, mean, rtol=1e-6, atol=1e-7)
 
 
 def test_member_keys_pairs_share_and_generations_differ():

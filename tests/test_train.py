@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -9,12 +10,14 @@ import time
 
 import jax
 import numpy as np
+import optax
 import pytest
+from flax import struct
 
-from hzd_mjx import checkpoint, config as config_lib
+from hzd_mjx import checkpoint, config as config_lib, es
 from hzd_mjx.train import main
 from hzd_mjx.rundir import read_metrics
-from hzd_mjx.trainer import Trainer
+from hzd_mjx.trainer import Trainer, restart_schedules
 
 TINY = ["env.episode_steps=200", "es.population_size=4", "train.checkpoint_every=1", "train.backend=native"]
 
@@ -27,6 +30,36 @@ def _run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 def _sha(run_dir) -> str:
     mean, _, _ = checkpoint.load_params(run_dir)
     return checkpoint.params_sha256(mean)
+
+
+@struct.dataclass
+class OldESState:
+    """A frozen copy of the ES state's layout before the schedules were counted: it held their values."""
+
+    mean: jax.Array
+    opt_state: optax.OptState  # optax.adamw's state
+    sigma: jax.Array
+    learning_rate: jax.Array
+    generation: jax.Array
+    best_fitness: jax.Array
+    best_member: jax.Array
+
+
+def _rewrite_in_the_old_layout(run_dir) -> list[str]:
+    """Replaces run_dir's checkpoints by its newest, its ES state as an OldESState; returns the saved state_spec."""
+    trainer = Trainer(config_lib.load_config(run_dir / "config.yaml"), run_dir, resume=True, print_fn=lambda line: None)
+    state, strategy = trainer.state["es"], trainer.strategy
+    old = OldESState(mean=state.mean, opt_state=state.opt_state.inner_state, sigma=strategy.sigma(state),
+                     learning_rate=strategy.learning_rate(state), generation=state.generation,
+                     best_fitness=state.best_fitness, best_member=state.best_member)
+    mean, config_dict, metadata = checkpoint.load_params(run_dir)
+    for path in run_dir.glob("gen_*"):
+        shutil.rmtree(path)
+    reserved = ("generation", "num_params", "params_sha256", "state_sha256", "state_spec", "has_state")
+    extras = {key: value for key, value in metadata.items() if key not in reserved}
+    checkpoint.CheckpointManager(run_dir).save(metadata["generation"], {"es": old, "key": trainer.state["key"]}, mean,
+                                               config_dict, extras)
+    return checkpoint.load_params(run_dir)[2]["state_spec"]
 
 
 @pytest.mark.slow
@@ -60,6 +93,14 @@ def test_resume_continues_exactly(tmp_path):
     assert _sha(split) == _sha(straight)
     generations = [r["generation"] for r in read_metrics(split)]
     assert generations == [1, 2, 3, 4]
+    # A checkpoint whose ES state has the layout from before the schedules were counted resumes, bit for bit.
+    old = tmp_path / "old"
+    main(["--config", "smoke", "--run-dir", str(old), *TINY, "train.num_generations=2"])
+    p = f"[{checkpoint.load_params(old)[2]['num_params']}]"
+    assert _rewrite_in_the_old_layout(old) == ["<f4" + p, "<i4[]", "<f4" + p, "<f4" + p, "<f4[]", "<f4[]", "<i4[]", "<f4[]",
+                                               "<f4" + p, "<u4[2]"]  # as an MJX run's generation-65 checkpoint has it
+    assert main(["--run-dir", str(old), "--resume", "train.num_generations=4"]) == 0
+    assert _sha(old) == _sha(straight)
 
 
 @pytest.mark.slow
@@ -78,6 +119,20 @@ def test_resume_with_a_new_sigma_or_learning_rate_restarts_that_schedule(tmp_pat
     assert main(["--run-dir", str(run_dir), "--resume", "train.num_generations=5"]) == 0
     assert "schedule restarts" not in capsys.readouterr().out
     assert round(read_metrics(run_dir)[-1]["sigma"], 6) == 0.01
+
+
+def test_a_changed_decay_or_floor_restarts_its_schedule_alone():
+    strategy, params = es.make_es(config_lib.ESConfig(population_size=4, sigma=0.05, sigma_decay=0.5), 3)
+    state = strategy.init(np.zeros(3, np.float32), params).replace(sigma_count=np.int32(2), learning_rate_count=np.int32(2))
+    lines = []
+    saved = {"sigma": 0.05, "sigma_decay": 1.0, "sigma_min": 0.001, "learning_rate": 0.01}
+    restarted = restart_schedules(state, strategy, config_lib.ESConfig(sigma=0.05, sigma_decay=0.5), saved, say=lines.append)
+    assert int(restarted.sigma_count) == 0 and int(restarted.learning_rate_count) == 2
+    assert lines == ["es.sigma_decay: 1 in the checkpoint's config, now 0.5: the schedule restarts at 0.05 (the state had 0.05)"]
+    lines.clear()
+    same = restart_schedules(state, strategy, config_lib.ESConfig(sigma=0.05, sigma_decay=0.5),
+                             {**saved, "sigma_decay": 0.5}, say=lines.append)
+    assert int(same.sigma_count) == 2 and not lines
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ import re
 import shutil
 import time
 import warnings
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -136,17 +136,24 @@ def _spec(storable: Any) -> list[str]:
     return [f"{leaf.dtype.str}{list(leaf.shape)}" for leaf in jax.tree.leaves(storable)]
 
 
+# (template, convert) pairs of a state's older layouts: a checkpoint saved in one is restored into its template
+# and handed back as convert(restored).
+Layouts = Sequence[tuple[Any, Callable[[Any], Any]]]
+
+
 class _NotThisState(CheckpointError):
     """The checkpoint is intact but cannot fill the given template (parameters only, or another state)."""
 
 
 def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = False,
-          num_params: int | None = None) -> tuple[np.ndarray, Any, dict, dict]:
+          num_params: int | None = None, layouts: Layouts = ()) -> tuple[np.ndarray, Any, dict, dict]:
     """Reads and verifies one checkpoint directory -> (mean, state or None, config, metadata).
 
     state_template: restore the state into this pytree's structure. raw_state: restore it as
     saved (nested dicts), only to check it is readable. num_params: the parameter count expected,
-    checked before any array is read. Raises on damage (any exception but _NotThisState).
+    checked before any array is read. layouts: older (template, convert) pairs: a state saved in one
+    is restored into its template and returned as convert(state). Raises on damage (any exception
+    but _NotThisState).
     """
     checkpointer = _checkpointer()
     metadata = checkpointer.restore(path.resolve(), args=ocp.args.Composite(metadata=ocp.args.JsonRestore()))["metadata"]
@@ -156,8 +163,13 @@ def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = Fals
     if state_template is not None:
         if not metadata["has_state"]:
             raise _NotThisState(f"checkpoint: {path}: holds parameters only, no training state to restore")
+        saved = metadata["state_spec"]
+        convert = None
+        for old_template, old_convert in layouts:
+            if _spec(_storable_template(old_template)) == saved:
+                state_template, convert = old_template, old_convert
         template = _storable_template(state_template)
-        saved, wanted = metadata["state_spec"], _spec(template)
+        wanted = _spec(template)
         if saved != wanted:
             i = next((i for i, (a, b) in enumerate(zip(saved, wanted)) if a != b), min(len(saved), len(wanted)))
             first = f"leaf {i}: saved {saved[i] if i < len(saved) else 'none'}, template {wanted[i] if i < len(wanted) else 'none'}"
@@ -176,6 +188,8 @@ def _read(path: pathlib.Path, state_template: Any = None, raw_state: bool = Fals
         if _tree_sha256(storable) != metadata["state_sha256"]:
             raise CheckpointError(f"checkpoint: {path}: the training state does not match its recorded sha256")
         state = _rewrap(storable, state_template)
+        if convert is not None:
+            state = convert(state)
     return mean, state, restored["config"], metadata
 
 
@@ -275,12 +289,14 @@ class CheckpointManager:
             shutil.rmtree(self.path(old))
         return path
 
-    def restore_latest(self, template: Any, num_params: int | None = None) -> tuple[Any, dict, dict]:
+    def restore_latest(self, template: Any, num_params: int | None = None, layouts: Layouts = ()) -> tuple[Any, dict, dict]:
         """The newest valid checkpoint's (state, config_dict, metadata); reads only.
 
         template: a pytree like the saved state (e.g. a freshly initialised one); restored leaves
         take its kinds (typed keys are rewrapped, jax arrays get its shardings). num_params: the
-        caller's policy size; a checkpoint of another size is refused naming both counts. A damaged
+        caller's policy size; a checkpoint of another size is refused naming both counts. layouts: the
+        state's older layouts, (template, convert) pairs; a checkpoint saved in one is restored into that
+        template and returned converted (`convert(state)`, in the current layout). A damaged
         checkpoint is reported with a warning naming it and the previous one is tried (the next
         `save` of that generation moves the damaged one aside). Raises CheckpointError if none is
         valid, or at once if the newest intact one does not fit the template.
@@ -288,7 +304,7 @@ class CheckpointManager:
         for generation in reversed(self.generations()):
             path = self.path(generation)
             try:
-                _, state, config_dict, metadata = _read(path, template, num_params=num_params)
+                _, state, config_dict, metadata = _read(path, template, num_params=num_params, layouts=layouts)
                 return state, config_dict, metadata
             except _NotThisState:
                 raise
@@ -356,11 +372,12 @@ def load_params(path: str | pathlib.Path) -> tuple[np.ndarray, dict, dict]:
     return mean, config_dict, metadata
 
 
-def restore(path: str | pathlib.Path, template: Any) -> tuple[Any, dict, dict]:
-    """(state, config_dict, metadata) of one checkpoint directory (or a run directory's newest valid)."""
+def restore(path: str | pathlib.Path, template: Any, layouts: Layouts = ()) -> tuple[Any, dict, dict]:
+    """(state, config_dict, metadata) of one checkpoint directory (or a run directory's newest valid);
+    layouts as in `CheckpointManager.restore_latest`."""
     resolved = resolve_checkpoint(path)
     try:
-        _, state, config_dict, metadata = _read(resolved, template)
+        _, state, config_dict, metadata = _read(resolved, template, layouts=layouts)
     except CheckpointError:
         raise
     except Exception as error:  # noqa: BLE001

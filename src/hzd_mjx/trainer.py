@@ -5,9 +5,9 @@
 
 With `train.stages` the run moves through its stages (`curriculum`): at a change the stage's resolved
 config (`config.stage_config`) replaces the current one, the backend is rebuilt where the physics, task or
-policy settings changed, the ES state (mean, optimizer moments) is kept, and es.sigma / es.learning_rate
-set by the stage restart their schedules. With `train.gate_every` the paper's gate suite runs on the
-checkpoints in a second process (`gates`), keeping the best as RUN_DIR/best/.
+policy settings changed, the ES state (mean, optimizer moments) is kept, and the sigma or learning-rate
+schedule whose keys the stage sets restarts (`restart_schedules`). With `train.gate_every` the paper's gate
+suite runs on the checkpoints in a second process (`gates`), keeping the best as RUN_DIR/best/.
 
 On the MJX backend one generation (ask -> rollouts -> tell) is ONE jitted program; on the native
 backend the same jitted ask and tell run around the threaded native rollouts. Several processes
@@ -17,6 +17,7 @@ identical update. The host only wraps whole generations: progress, logging, chec
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import pathlib
@@ -53,23 +54,38 @@ def initial_mean(config: Config, policy, key: jax.Array, say: Callable[[str], No
     return jnp.asarray(mean)
 
 
-def restart_schedules(es_state: es.ESState, initial: es.ESState, wanted: config_lib.ESConfig, saved: dict,
+SCHEDULE_KEYS = {"sigma": ("sigma", "sigma_decay", "sigma_min"),
+                 "learning_rate": ("learning_rate", "learning_rate_decay", "learning_rate_min")}
+
+
+def restart_schedules(es_state: es.ESState, strategy: es.OpenAIES, wanted: config_lib.ESConfig, saved: dict,
                       force: set[str] | frozenset[str] = frozenset(), source: str = "in the checkpoint's config",
                       say: Callable[[str], None] = print) -> es.ESState:
-    """A resumed run carries its sigma and learning rate in the ES state (they decay with it). Where `wanted`
-    (the config now) sets es.sigma or es.learning_rate to other than `saved` (the es section the state was
-    trained under: an override), or a new stage sets them (`force`), that schedule restarts where a fresh run
-    starts it (`initial`, the state `strategy.init` made from this config), and a line says so; otherwise it
-    continues where it stood."""
-    changes = {}
-    for name in ("sigma", "learning_rate"):
-        value = float(getattr(wanted, name))
-        if name in force or (name in saved and not np.isclose(float(saved[name]), value, rtol=1e-6, atol=0.0)):
-            changes[name] = getattr(initial, name)
-            was = f"{float(saved[name]):g} {source}" if name in saved else source
-            say(f"es.{name}: {was}, now {value:g}: the schedule "
-                f"restarts at {value:g} (the state had {float(getattr(es_state, name)):g})")
-    return es_state.replace(**changes)
+    """A resumed run carries each schedule's count (sigma's, the learning rate's) in the ES state. Where `wanted`
+    (the config now, `strategy`'s) sets one of a schedule's keys (value, decay, floor: SCHEDULE_KEYS) to other
+    than `saved` (the es section the state was trained under: an override), or a new stage sets one (`force`,
+    keys without `es.`), that schedule restarts at count 0 of `wanted`'s schedule, and a line says so; otherwise
+    it continues where it stood."""
+    restart = {}
+    for name, keys in SCHEDULE_KEYS.items():
+        changed = [key for key in keys if key in force or (
+            key in saved and not np.isclose(float(saved[key]), float(getattr(wanted, key)), rtol=1e-6, atol=0.0))]
+        restart[name] = bool(changed)
+        if changed:
+            key, value = changed[0], float(getattr(wanted, changed[0]))
+            was = f"{float(saved[key]):g} {source}" if key in saved else source
+            old = dataclasses.replace(wanted, **{k: float(saved[k]) for k in keys if k in saved})
+            had = es.make_schedule(*(getattr(old, k) for k in keys))(getattr(es_state, f"{name}_count"))
+            say(f"es.{key}: {was}, now {value:g}: the schedule restarts at {float(getattr(wanted, name)):g} "
+                f"(the state had {float(had):g})")
+    return strategy.restart(es_state, **restart)
+
+
+def legacy_layout(strategy: es.OpenAIES, params: es.ESParams, key: jax.Array) -> tuple[dict, Callable[[dict], dict]]:
+    """(template, convert) of a training state whose ES state has the older layout (`es.LegacyESState`):
+    convert(state) is the same state in the current layout (`OpenAIES.from_legacy`)."""
+    template = {"es": strategy.legacy_template(), "key": key}
+    return template, lambda state: {**state, "es": strategy.from_legacy(state["es"], params)}
 
 
 def progress_fields(record: dict, stages, progress: curriculum.StageProgress,
@@ -122,7 +138,8 @@ class Trainer:
         mean = initial_mean(self.config, self.policy, key_init, self.say)
         self.state = {"es": self.strategy.init(mean, self.es_params), "key": self.key}
         if resume:
-            self.state, saved_config, metadata = self.manager.restore_latest(template=self.state, num_params=self.policy.num_params)
+            self.state, saved_config, metadata = self.manager.restore_latest(
+                template=self.state, num_params=self.policy.num_params, layouts=[legacy_layout(self.strategy, self.es_params, self.key)])
             self.key = self.state["key"]
             self.say(f"resumed from generation {metadata['generation']} in {self.run_dir}")
             if metadata.get("num_processes", jax.process_count()) != jax.process_count():
@@ -133,8 +150,7 @@ class Trainer:
                                              f"train.stages has {len(self.stages)}")
             if self.progress.index:
                 self._configure(self.stage_config(self.progress.index))
-            initial = self.strategy.init(self.state["es"].mean, self.es_params)  # the schedules as this config starts them
-            restarted = restart_schedules(self.state["es"], initial, self.config.es, saved_config.get("es", {}), say=self.say)
+            restarted = restart_schedules(self.state["es"], self.strategy, self.config.es, saved_config.get("es", {}), say=self.say)
             self.state = {**self.state, "es": restarted}
             if self.generation < config.train.num_generations:
                 self._advance(self.generation)  # a stage that ended at the checkpoint moves on, as it did there
@@ -189,9 +205,9 @@ class Trainer:
             self.progress = progress
             self._configure(self.stage_config(progress.index))
             self.say(curriculum.describe(self.stages, progress, generation + 1, reason))
-            initial = self.strategy.init(self.state["es"].mean, self.es_params)
-            force = {key.split(".", 1)[1] for key in self.stage.override_keys if key in ("es.sigma", "es.learning_rate")}
-            restarted = restart_schedules(self.state["es"], initial, self.config.es, config_lib.to_dict(previous)["es"], force,
+            schedule_keys = {f"es.{key}" for keys in SCHEDULE_KEYS.values() for key in keys}
+            force = {key.split(".", 1)[1] for key in self.stage.override_keys if key in schedule_keys}
+            restarted = restart_schedules(self.state["es"], self.strategy, self.config.es, config_lib.to_dict(previous)["es"], force,
                                           source=f"in stage {previous_stage.name!r}", say=self.say)
             self.state = {**self.state, "es": restarted}
 

@@ -18,12 +18,22 @@ from hzd_mjx.es.generation import (
     make_split_generation_fn,
     member_keys,
 )
-from hzd_mjx.es.openai_es import ESParams, ESState, OpenAIES, make_es, make_params, make_policy_es
+from hzd_mjx.es.openai_es import (
+    ESParams,
+    ESState,
+    LegacyESState,
+    OpenAIES,
+    make_es,
+    make_params,
+    make_policy_es,
+    make_schedule,
+)
 from hzd_mjx.es.shaping import centered_ranks, fitness_from_returns, loss_weights
 
 __all__ = [
     "ESParams",
     "ESState",
+    "LegacyESState",
     "OpenAIES",
     "ask_generation",
     "centered_ranks",
@@ -36,6 +46,7 @@ __all__ = [
     "make_multi_generation_fn",
     "make_params",
     "make_policy_es",
+    "make_schedule",
     "make_split_generation_fn",
     "member_keys",
     "shaping",
