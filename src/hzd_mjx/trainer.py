@@ -270,7 +270,7 @@ class Trainer:
         records: list[dict] = []
         finished_cleanly = False
         try:
-            while self.generation < cfg.num_generations and not self._should_stop(gating):
+            while self.generation < cfg.num_generations and not _should_stop(self, gating):
                 record = self.step()
                 records.append(record)
                 output.write(record)
@@ -280,7 +280,7 @@ class Trainer:
                     gating.after_generation(path if due else None, record["generation"])
                 output.show(record, progress_fields(record, self.stages, self.progress, gating.runner if gating else None),
                             gating.runner.status() if gating else None)
-                if self.generation < cfg.num_generations and not self._should_stop(gating):
+                if self.generation < cfg.num_generations and not _should_stop(self, gating):
                     self._advance(self.generation)
             path = self.save(records[-1] if records else None)
             if gating is not None:
@@ -297,23 +297,24 @@ class Trainer:
     def _checkpoint_due(self, generation: int) -> bool:
         return generation % self.config.train.checkpoint_every == 0 or self._stop_requested
 
-    def _should_stop(self, gating: "_Gating | None") -> bool:
-        """Whether the run ends now: a stop was asked (a signal) or a gate's stop rule ended it. With several
-        processes all get the same answer from the same call, though a signal reaches one and only process 0
-        gates, so they end at the same generation."""
-        requested, gated = distributed.any_process(self._stop_requested, self._stopped(gating))
-        if requested and not self._stop_requested:
-            self._stop_requested = True
-            self.say("stop requested on another process: saving a checkpoint and stopping with it")
-        if gated and self.stop_reason is None:
-            self.stop_reason = "process 0's gate ended the run (train.stop_when)"
-        return requested or gated
-
     def _stopped(self, gating: "_Gating | None") -> bool:
         """Whether a gate ended the run (train.stop_when); the reason is `stop_reason`."""
         if gating is not None and gating.stop_reason is not None:
             self.stop_reason = gating.stop_reason
         return self.stop_reason is not None
+
+def _should_stop(trainer: Trainer, gating: "_Gating | None") -> bool:
+    """Whether the run ends now: a stop was asked (a signal) or a gate's stop rule ended it. With several
+    processes all get the same answer from the same call, though a signal reaches one and only process 0
+    gates, so they end at the same generation."""
+    requested, gated = distributed.any_process(trainer._stop_requested, trainer._stopped(gating))
+    if requested and not trainer._stop_requested:
+        trainer._stop_requested = True
+        trainer.say("stop requested on another process: saving a checkpoint and stopping with it")
+    if gated and trainer.stop_reason is None:
+        trainer.stop_reason = "process 0's gate ended the run (train.stop_when)"
+    return requested or gated
+
 
 class _Gating:
     """Gate orchestration for one run: when a gate is due, submitting checkpoints to the `gates.GateRunner`,
