@@ -1,6 +1,6 @@
 # The `recipe` preset as it stood until 2026-12-20, at 1 kHz physics: the run that produced the policy shipped
 # until then (`python -m hzd_mjx.train --config recipe_1khz --seed 0` is checkpoints/recipe_1khz-s0) and
-# checkpoints/recipe_1khz-s2 (seed 2). checkpoints/cassie_walk/TRAINING.md compares it with today's `recipe`.
+# seed 2 (a row of docs/history.md, "Superseded runs"). checkpoints/cassie_walk/TRAINING.md compares it with today's `recipe`.
 # One command for the hand-steered lineage's stages (docs/history.md) as stages of one run:
 # the `walk` preset's settings plus policy.mirror_observation, 5-s, then 10-s, then 15-s episodes with a new
 # command every 5 s, then the tracking stage: a new command every 3 s, the per-step tracking terms, the width
