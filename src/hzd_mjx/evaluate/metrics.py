@@ -12,6 +12,7 @@ import numpy as np
 
 from hzd_mjx.evaluate.schema import Symmetry, TrackingError
 from hzd_mjx.evaluate.trajectory import Trajectory
+from hzd_mjx.kernel import frames
 from hzd_mjx.robot import names
 
 # Joints drawn in the paper's Fig. 10.
@@ -34,10 +35,10 @@ def _before_fall(traj: Trajectory) -> Trajectory:
 
 def heading_velocity(traj: Trajectory) -> np.ndarray:
     """(T, 2) pelvis velocity in the heading frame (world xy rotated by -yaw), m/s."""
-    yaw = traj.rpy[:, 2]
-    cos, sin = np.cos(yaw), np.sin(yaw)
-    vx, vy = traj.pelvis_vel[:, 0], traj.pelvis_vel[:, 1]
-    return np.column_stack([cos * vx + sin * vy, -sin * vx + cos * vy])
+    yaw = np.ascontiguousarray(traj.rpy[:, 2], np.float64)
+    out = np.empty((yaw.shape[0], 2))
+    frames.heading_velocities(np.ascontiguousarray(traj.pelvis_vel, np.float64), yaw, out)
+    return out
 
 
 def step_bounds(traj: Trajectory) -> np.ndarray:

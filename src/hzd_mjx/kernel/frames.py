@@ -39,3 +39,10 @@ def heading_velocity(linvel_world, yaw, out):
     vx, vy = linvel_world[0], linvel_world[1]
     out[0] = c * vx + s * vy
     out[1] = -s * vx + c * vy
+
+
+@numba.njit(cache=True)
+def heading_velocities(linvel_world, yaw, out):
+    """`heading_velocity` row by row: linvel_world (T, 3) m/s, yaw (T,) rad -> out (T, 2) m/s."""
+    for t in range(yaw.shape[0]):
+        heading_velocity(linvel_world[t], yaw[t], out[t])
