@@ -110,8 +110,7 @@ def measure(args: argparse.Namespace) -> dict:
     env = config.env
     if args.episode_s is not None:
         env = dataclasses.replace(env, episode_steps=int(round(args.episode_s / env.control_dt_s)) * env.substeps)
-    config = dataclasses.replace(config, env=env, es=dataclasses.replace(config.es, population_size=args.population),
-                                 train=dataclasses.replace(config.train, native_tick="numba"))
+    config = dataclasses.replace(config, env=env, es=dataclasses.replace(config.es, population_size=args.population))
     policy = make_policy(config.policy)
     strategy, es_params = es.make_policy_es(config.es, policy)
     key_init, key_generation = jax.random.split(jax.random.PRNGKey(args.seed))

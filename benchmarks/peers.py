@@ -10,7 +10,7 @@
 Peers (one JSON row per peer and seed):
   ours-mjx                  this project's `Trainer` on the MJX backend: one fused, jitted generation.
   ours-native               this project's `Trainer` on the native backend with the numba tick
-                            (`train.native_tick: numba`): jitted ask and tell around the native rollouts.
+                            (the numba kernel): jitted ask and tell around the native rollouts.
   evosax-openai-es-mjx      evosax's `Open_ES` (ask/tell) driving `MjxBackend.rollout_fn`, ask -> rollouts ->
                             tell jitted as one program.
   evosax-openai-es-native   evosax's `Open_ES` driving `NativeBackend.evaluate` (numba tick), jitted ask and
@@ -103,7 +103,7 @@ def make_config(args: argparse.Namespace, backend: str, seed: int):
 
     shared = [f"env.episode_steps={args.episode_steps}", f"es.population_size={args.population}",
               f"train.num_generations={args.generations}", f"train.seed={seed}", f"train.backend={backend}",
-              "train.native_tick=numba", f"train.num_threads={args.threads}",
+              f"train.num_threads={args.threads}",
               "es.episodes_per_member=1"]
     if args.sigma is not None:
         shared.append(f"es.sigma={args.sigma}")

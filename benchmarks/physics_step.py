@@ -67,7 +67,7 @@ def measure(checkpoint_dir: str, rates: list[str], episodes: int, episode_s: flo
         physics, control = (float(x) for x in text.split("/"))
         env = dataclasses.replace(config.env, physics_dt_s=physics, control_dt_s=control,
                                   episode_steps=int(round(duration_s / control)) * int(round(control / physics)))
-        rate_config = dataclasses.replace(config, env=env, train=dataclasses.replace(config.train, native_tick="numba"))
+        rate_config = dataclasses.replace(config, env=env)
         backend = make_backend(rate_config, "native", num_envs=episodes)
         backend.evaluate(thetas, keys)  # compiles
         start = time.perf_counter()

@@ -14,9 +14,9 @@ For each backend and batch size, in one process, with the same model, timestep a
   replay       (native) the closed loop's own controls replayed with no controller: the same `Batch.step`
                calls on the same simulations, so the same physics work, bit for bit (checked).
   closed       rollouts with the full task: controller, policy, reward, termination (`backend.evaluate` on
-               native, as the trainer builds the backend, with the preset's `train.native_tick`, and beside it
-               the other tick (the JAX reference, `native_reference`), reported as
-               `closed_loop_<tick>_tick_steps_per_s`; the jitted `rollout_fn` on MJX).
+               native, as the trainer builds the backend (the numba kernel), and beside it the JAX
+               reference tick (`native_reference`), reported as `closed_loop_jax_tick_steps_per_s`; the
+               jitted `rollout_fn` on MJX).
   generation   whole ES generations (ask -> rollouts -> tell), as the trainer builds them.
 Rates are physics steps per second of wall time. Closed loop and generations count only the steps of
 simulations still alive (what training gets); a native simulation that falls is stepped no more, an MJX
@@ -199,14 +199,13 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     # The randomization's own cost: the trainer's closed loop beside the same loop without it (closed_nominal).
     nominal = dataclasses.replace(config, env=dataclasses.replace(env, randomize=RandomizeConfig())) if randomized else config
     compile_start = time.perf_counter()
-    # The reference (JAX tick) records the controls for replay; the trainer's backend uses the preset's tick.
+    # The reference (JAX tick) records the controls for replay; the trainer's backend is the numba kernel.
     backend = ReferenceBackend(nominal, batch, args.threads)
     by_tick = {"jax": backend, "numba": NativeBackend(config, batch, args.threads, model=backend.model)}
     # Randomized: the nominal compiled loop is measured beside the trainer's.
     nominal_numba = NativeBackend(nominal, batch, args.threads, model=backend.model) if randomized else None
     sims = (nominal_numba or by_tick["numba"]).sims  # the compiled loop's simulations
-    trainer = by_tick[config.train.native_tick]  # as the trainer builds it
-    other_tick = "numba" if config.train.native_tick == "jax" else "jax"
+    trainer, other_tick = by_tick["numba"], "jax"  # as the trainer builds it; the reference beside it
     thetas = population(backend.task.policy, batch, config.es.sigma, params=args.params)
     keys = member_keys(batch)
     episodes = backend.episodes(keys)
@@ -307,7 +306,7 @@ def bench_native(args: argparse.Namespace, batch: int) -> dict:
     result = trainer.evaluate(thetas, keys)
     row = {
         "backend": "native",
-        "native_tick": config.train.native_tick,
+        "native_tick": "numba",
         "device": f"cpu: {cpu_name()} ({os.cpu_count()} cores)",
         "batch": batch,
         "threads": backend.batch.nthread,

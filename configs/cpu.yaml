@@ -13,6 +13,5 @@ es:
   learning_rate: 0.02
 train:
   backend: native
-  native_tick: numba          # the compiled tick and rollouts (benchmarks/RESULTS.md); jax = the reference
   num_generations: 300
   checkpoint_every: 5

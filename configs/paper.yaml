@@ -14,6 +14,5 @@ es:
   sigma: 0.02
   learning_rate: 0.01
 train:
-  native_tick: numba          # on the native backend: the compiled tick and rollouts; jax = the reference
   num_generations: 1000
   checkpoint_every: 10

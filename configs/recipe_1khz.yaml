@@ -28,7 +28,6 @@ es:
   learning_rate: 0.02
 train:
   backend: native
-  native_tick: numba          # the compiled tick and rollouts (benchmarks/RESULTS.md); jax = the reference
   num_generations: 2000
   checkpoint_every: 10
   keep_checkpoints: 50

@@ -43,7 +43,6 @@ es:
   learning_rate: 0.01          # half the recipe's: Adam restarts from zero moments on a trained policy
 train:
   backend: native
-  native_tick: numba
   seed: 1
   init_params: checkpoints/recipe_1khz-s0
   num_generations: 400

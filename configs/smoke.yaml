@@ -11,7 +11,6 @@ es:
   learning_rate: 0.02
 train:
   backend: native
-  native_tick: numba          # the compiled tick and rollouts (benchmarks/RESULTS.md); jax = the reference
   num_generations: 10
   checkpoint_every: 1
   keep_checkpoints: 3

@@ -158,7 +158,7 @@ def test_mjx_and_native_agree_on_the_recipes_training_episodes():
     from hzd_mjx import es
     from hzd_mjx.hzd.policy import make_policy
 
-    base = config_lib.load_config("recipe", ["train.native_tick=numba"])
+    base = config_lib.load_config("recipe")
     config = config_lib.stage_config(base, 0)
     env = dataclasses.replace(config.env, episode_steps=800)  # 1.6 s at 2 ms
     config = dataclasses.replace(config, env=env, es=dataclasses.replace(config.es, population_size=AGREEMENT_MEMBERS))

@@ -170,7 +170,7 @@ def test_one_ppo_iteration_trains_on_the_env(env, first):
 
 
 def test_the_brax_env_refuses_randomization_with_one_line():
-    config = config_lib.load_config(None, ["env.randomize.payload_kg=[0, 5]", "train.native_tick=numba"])
+    config = config_lib.load_config(None, ["env.randomize.payload_kg=[0, 5]"])
     with pytest.raises(config_lib.ConfigError) as error:
         brax_env.CassieWalkEnv(config)
     assert str(error.value).startswith("config: env.randomize: the brax env") and "\n" not in str(error.value)

@@ -47,9 +47,8 @@ def test_which_backends_take_latency_and_noise():
     config = config_lib.load_config("smoke", [*LATENCY, *NOISE])
     assert config.env.randomize.enabled and not config.env.randomize.models_enabled
     config_lib.load_config("smoke", [*LATENCY, *NOISE, "train.backend=mjx"])  # the MJX backend does both
-    config_lib.load_config("smoke", [*NOISE, "train.native_tick=jax"])  # noise is the tick's, on any loop
-    with pytest.raises(ConfigError, match="train.native_tick"):
-        config_lib.load_config("smoke", [*LATENCY, "train.native_tick=jax"])
+    with pytest.raises(ConfigError, match="env.randomize.latency_s"):  # the JAX reference steps whole ticks
+        ReferenceBackend(config_lib.load_config("smoke", LATENCY), 1, 1)
 
 
 @pytest.mark.slow
@@ -258,7 +257,7 @@ def test_mjx_applies_the_same_latency_and_noise_as_the_native_backend():
 
     ticks = 200
     config = config_lib.load_config(None, ["env.randomize.latency_s=[0.0015, 0.0015]", *NOISE,
-                                           "train.native_tick=numba", f"env.episode_steps={2 * ticks}"])
+                                           f"env.episode_steps={2 * ticks}"])
     mjx_backend = MjxBackend(config)
     thetas = np.tile(_theta(config), (2, 1))
     episodes = jax.vmap(mjx_backend.task.sample_episode)(jax.random.split(jax.random.PRNGKey(8), 2))

@@ -254,17 +254,15 @@ def test_without_mujocos_library_the_native_backend_is_refused(monkeypatch):
 
 
 @pytest.mark.slow
-def test_the_reference_records_the_jax_carry_and_the_native_tick_picks_the_backend():
+def test_the_reference_records_the_jax_carry_and_the_native_backend_is_the_kernel():
     config = config_lib.Config()  # the package defaults
-    reference = make_backend(config, "native", num_envs=2)
-    assert isinstance(reference, ReferenceBackend)  # train.native_tick: jax
+    reference = ReferenceBackend(config, 2, 1)
     thetas = np.stack([np.asarray(reference.task.policy.init(jax.random.PRNGKey(i))) for i in range(2)])
     episodes = reference.episodes(jax.random.split(jax.random.PRNGKey(0), 2))
     seen = []
     reference.rollout(thetas, episodes, num_ticks=3, recorder=lambda tick, t, batch, carry: seen.append(carry))
     assert len(seen) == 3 and isinstance(seen[0], core.Carry)  # the recorder saw the JAX task's carries
-    numba_config = config_lib.load_config(None, ["train.native_tick=numba"])
-    assert isinstance(make_backend(numba_config, "native", num_envs=2, model=reference.model), NativeBackend)
+    assert isinstance(make_backend(config, "native", num_envs=2, model=reference.model), NativeBackend)
 
 
 def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):

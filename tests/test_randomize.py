@@ -77,10 +77,14 @@ def test_randomization_loads_saves_and_says_whether_it_is_on(tmp_path):
     assert config_lib.load_config("smoke", ["env.randomize.friction=null"]).env.randomize.friction is None
 
 
-def test_randomization_needs_the_numba_tick_on_the_native_backend():
-    with pytest.raises(ConfigError, match="train.native_tick"):
-        config_lib.load_config("smoke", [*RANDOMIZE, "train.native_tick=jax"])
-    assert config_lib.load_config("smoke", [*RANDOMIZE, "train.native_tick=jax", "train.backend=mjx"])  # batched fields
+def test_randomization_is_refused_by_the_jax_reference_and_the_retired_tick_key_only_takes_numba():
+    with pytest.raises(ConfigError, match="env.randomize"):  # the reference steps one model for the batch
+        ReferenceBackend(config_lib.load_config("smoke", RANDOMIZE), 2, 1)
+    assert config_lib.load_config("smoke", [*RANDOMIZE, "train.backend=mjx"])  # batched fields
+    # Older run directories' config.yaml hold train.native_tick: numba, which still loads as what it meant.
+    assert config_lib.load_config("smoke", ["train.native_tick=numba"]) == config_lib.load_config("smoke")
+    with pytest.raises(ConfigError, match="train.native_tick: was removed"):
+        config_lib.load_config("smoke", ["train.native_tick=jax"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -227,7 +231,7 @@ def test_mjx_steps_the_native_backends_pool_as_batched_model_fields():
     from hzd_mjx.backends.mjx import MjxBackend
 
     ticks = 200
-    config = config_lib.load_config(None, [*RANDOMIZE, "train.native_tick=numba", f"env.episode_steps={2 * ticks}"])
+    config = config_lib.load_config(None, [*RANDOMIZE, f"env.episode_steps={2 * ticks}"])
     mjx_backend = MjxBackend(config)
     native = NativeBackend(config, 2, 1, model=mjx_backend.model)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)

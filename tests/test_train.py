@@ -168,8 +168,8 @@ def test_resume_after_sigkill(tmp_path):
     ("env.control_dt_s=0.0007", "env.control_dt_s"),
     ("controller.lean_leak=1.0", "controller.lean_leak"),
     ("controller.width_leak=0.1", "controller.width_leak"),  # the smoke preset's step ends are measured
-    ("train.native_tick=cuda", "train.native_tick"),
-    ("train.native_tick=numba policy.hidden_sizes=[128]", "policy.hidden_sizes"),  # the numba tick's 64-unit cap
+    ("train.native_tick=jax", "train.native_tick"),  # retired: training on native always runs the numba kernel
+    ("policy.hidden_sizes=[128]", "policy.hidden_sizes"),  # the numba kernel's 64-unit cap
 ])
 def test_bad_config_fails_with_one_line_naming_the_key(tmp_path, override, key):
     completed = _run_cli("--config", "smoke", "--run-dir", str(tmp_path / "bad"), *override.split(), timeout=60)

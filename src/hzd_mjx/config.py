@@ -29,7 +29,6 @@ import yaml
 from hzd_mjx.config_sections import (
     LATERAL_DERIVATIVES as LATERAL_DERIVATIVES,
     MAX_LATENCY_TICKS as MAX_LATENCY_TICKS,
-    NATIVE_TICKS as NATIVE_TICKS,
     STAGE_FIXED_KEYS,
     STEP_END_POSTURES as STEP_END_POSTURES,
     STOP_WHEN as STOP_WHEN,
@@ -72,17 +71,10 @@ class Config:
             observed_low, observed_high = getattr(self.policy, observed)
             require(observed_low <= low and high <= observed_high, f"env.{command}",
                    f"{[low, high]} must lie inside policy.{observed} {[observed_low, observed_high]}, the policy's input range")
-        if self.train.native_tick == "numba":  # kernel/policy.py keeps each layer's activations in 64 floats
-            require(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
-                   "at most 64 units per layer with train.native_tick=numba (use train.native_tick=jax)")
-        randomize = self.env.randomize
-        if randomize.models_enabled and self.train.backend != "mjx":  # native: the numba tick's compiled rollouts
-            require(self.train.native_tick == "numba", "train.native_tick",
-                   "env.randomize needs train.native_tick=numba (the jax tick steps one model for the whole batch)")
-        if randomize.latency_enabled and self.train.backend != "mjx":  # the physics steps split within a tick
-            require(self.train.native_tick == "numba", "train.native_tick",
-                   "env.randomize.latency_s needs train.native_tick=numba on the native backend (the jax tick steps "
-                   "the batch a whole tick at a time)")
+        # The numba kernel, which trains on native and runs every evaluation and gate, keeps each layer's
+        # activations in 64 floats (kernel/policy.py).
+        require(max(self.policy.hidden_sizes, default=0) <= 64, "policy.hidden_sizes",
+               f"at most 64 units per layer (the numba kernel's limit), got {list(self.policy.hidden_sizes)}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -131,6 +123,14 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     raise TypeError(f"unsupported config annotation {annotation} at {key}")
 
 
+# Keys the config no longer has, each with the one value that means what the config now always does (older
+# run directories' config.yaml and user presets carry them) and why it went; any other value is an error.
+RETIRED_KEYS: dict[str, tuple[Any, str]] = {
+    "train.native_tick": ("numba", "training on native always runs the numba kernel; the JAX reference tick "
+                                   "is `python -m hzd_mjx.evaluate --tick jax` and the tests'"),
+}
+
+
 def _build(cls: type, data: Any, prefix: str) -> Any:
     require(isinstance(data, dict), prefix or "config", f"expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
@@ -138,6 +138,10 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     kwargs = {}
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else str(name)
+        if name not in fields and key in RETIRED_KEYS:
+            kept, why = RETIRED_KEYS[key]
+            require(value == kept, key, f"was removed ({why}); only {kept!r}, what it now always is, is accepted")
+            continue
         require(name in fields, key, "unknown key")
         annotation = hints[name]
         if dataclasses.is_dataclass(annotation):

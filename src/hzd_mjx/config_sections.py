@@ -226,7 +226,6 @@ class RewardConfig:
 
 STEP_END_POSTURES = ("measured", "nominal")
 LATERAL_DERIVATIVES = ("mid_step", "step_means")
-NATIVE_TICKS = ("jax", "numba")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -441,10 +440,6 @@ class TrainConfig:
     checkpoint_every: int = 10  # generations
     keep_checkpoints: int = 3  # the newest this many gen_NNNNNN/ are kept (best/ is never pruned)
     num_threads: int = 0  # native backend threads; 0 = all cores
-    # The native backend's control tick: 'jax' (the task's jitted, vmapped tick, the reference) or 'numba' (the
-    # same tick compiled as one multi-threaded loop over the batch, `backends/native_kernel.py`: faster at
-    # every batch size; agrees with 'jax' to float32 rounding per tick, not bit for bit).
-    native_tick: str = "jax"
     init_params: str = ""  # optional warm start: a checkpoint or run directory of this project
     # The stages of the run, in order (`StageConfig`); empty: one stage, the config as it is.
     stages: tuple[StageConfig, ...] = ()
@@ -468,7 +463,6 @@ class TrainConfig:
         require(self.checkpoint_every >= 1, f"{prefix}.checkpoint_every", "must be >= 1")
         require(self.keep_checkpoints >= 1, f"{prefix}.keep_checkpoints", "must be >= 1")
         require(self.num_threads >= 0, f"{prefix}.num_threads", "must be >= 0")
-        require(self.native_tick in NATIVE_TICKS, f"{prefix}.native_tick", f"expected jax or numba, got {self.native_tick!r}")
         require(self.gate_every >= 0, f"{prefix}.gate_every", "must be >= 0 (0 = no gates)")
         require(self.gate_timeout_s > 0, f"{prefix}.gate_timeout_s", f"must be > 0 s, got {self.gate_timeout_s!r}")
         require(self.gate_randomize >= 0, f"{prefix}.gate_randomize", "must be >= 0 (0 = no randomized check)")

@@ -402,7 +402,7 @@ def _backend_settings(config: Config) -> tuple:
     """What a backend is built from, compared field by field (frozen dataclasses): a stage that changes any of
     it gets a new backend and a new generation program."""
     return (config.env, config.reward, config.controller, config.policy, config.es.population_size,
-            config.es.episodes_per_member, config.train.num_threads, config.train.native_tick)
+            config.es.episodes_per_member, config.train.num_threads)
 
 
 class _MetricsWriter:

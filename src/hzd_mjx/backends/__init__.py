@@ -1,4 +1,4 @@
-"""Physics backends: 'native' (mujoco.batch.Batch, CPU) and 'mjx' (MJX, jitted, for GPUs).
+"""Physics backends: 'native' (the numba kernel between MuJoCo's steps, CPU) and 'mjx' (MJX, jitted, for GPUs).
 
 Both evaluate a batch of policy parameter vectors with given reset keys and return per-rollout return,
 length and per-term rewards (`task.core.RolloutResult`), running the same task code.
@@ -19,16 +19,14 @@ def resolve_backend(name: str) -> str:
 
 
 def make_backend(config: Config, name: str = "auto", num_envs: int | None = None, model=None):
-    """The backend named (after resolving 'auto'); num_envs is the native batch size (default: population).
-    On native, train.native_tick picks the numba kernel (`NativeBackend`) or the JAX reference
-    (`native_reference.ReferenceBackend`)."""
+    """The backend named (after resolving 'auto'): on native the numba kernel (`NativeBackend`; the JAX
+    reference, `native_reference.ReferenceBackend`, is built directly by its users); num_envs is the native
+    batch size (default: the population)."""
     name = resolve_backend(name)
     if name == "native":
         from hzd_mjx.backends.native import NativeBackend
-        from hzd_mjx.backends.native_reference import ReferenceBackend
 
-        kind = NativeBackend if config.train.native_tick == "numba" else ReferenceBackend
-        return kind(config, num_envs or config.es.population_size, config.train.num_threads, model)
+        return NativeBackend(config, num_envs or config.es.population_size, config.train.num_threads, model)
     if name == "mjx":
         from hzd_mjx.backends.mjx import MjxBackend
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -77,3 +79,28 @@ def make_batch_start(task: core.Task, index: ModelIndex, control_dt_s: float):
         return jax.vmap(task.start)(thetas, episodes, robots)
 
     return jax.jit(start)
+
+
+def count_diverged(backend: str, result: core.RolloutResult, so_far: int, cause: str) -> int:
+    """The backend's running count of diverged rollouts after `result`, with a RuntimeWarning naming backend,
+    cause (what counts as diverged there) and both counts when result has any."""
+    diverged = int(np.asarray(result.diverged).sum())
+    if diverged:
+        warnings.warn(f"{backend} backend: {diverged} rollout(s) diverged ({cause}) and count as falls with the "
+                      f"worst return ({so_far + diverged} so far)", RuntimeWarning, stacklevel=3)
+    return so_far + diverged
+
+
+def in_batches(thetas: np.ndarray, episodes: episode_lib.Episode, num_envs: int,
+               run_batch: Callable[[slice, np.ndarray, episode_lib.Episode], core.RolloutResult]) -> core.RolloutResult:
+    """The rollouts of thetas (N, P) and their episodes (N,), num_envs at a time: run_batch(rows, thetas[rows],
+    episodes[rows]) for consecutive row slices, the results concatenated in order. N must be a multiple of
+    num_envs (a ValueError says so otherwise)."""
+    count = thetas.shape[0]
+    if count % num_envs:
+        raise ValueError(f"{count} rollouts do not split into batches of {num_envs} simulations")
+    results = []
+    for start in range(0, count, num_envs):
+        rows = slice(start, start + num_envs)
+        results.append(run_batch(rows, thetas[rows], jax.tree.map(lambda x: x[rows], episodes)))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *results)

@@ -158,13 +158,7 @@ class MjxBackend:
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
         """Host-side convenience: the jitted rollout_fn, results as numpy, with a warning on divergence."""
         result = jax.tree.map(np.asarray, self._evaluate(jnp.asarray(thetas, jnp.float32), keys))
-        diverged = int(result.diverged.sum())
-        if diverged:
-            self.num_diverged += diverged
-            import warnings
-
-            warnings.warn(f"mjx backend: {diverged} rollout(s) diverged (NaN/inf) and count as falls with the worst "
-                          f"return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=2)
+        self.num_diverged = common.count_diverged("mjx", result, self.num_diverged, "NaN/inf")
         return result
 
     @functools.cached_property

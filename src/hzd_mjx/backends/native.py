@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import warnings
 from typing import Any
 
 import jax
@@ -166,24 +165,15 @@ class NativeBackend:
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
         """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs. With `env.randomize`, the
         episode of key i walks on pool model `model_slots(keys)[i]`."""
-        thetas = np.asarray(thetas)
-        count = thetas.shape[0]
-        if count % self.num_envs:
-            raise ValueError(f"{count} rollouts do not split into batches of {self.num_envs} simulations")
-        episodes = self._episodes(keys)
-        slots = self.model_slots(keys)
-        results = []
-        for start in range(0, count, self.num_envs):
-            rows = slice(start, start + self.num_envs)
+        episodes, slots = self._episodes(keys), self.model_slots(keys)
+
+        def run_batch(rows, batch_thetas, batch_episodes):
             if self.pool:
                 self.use_models([self.pool[slot].model for slot in slots[rows]])
-            results.append(self.rollout(thetas[rows], jax.tree.map(lambda x: x[rows], episodes)))
-        return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+            return self.rollout(batch_thetas, batch_episodes)
+
+        return common.in_batches(np.asarray(thetas), episodes, self.num_envs, run_batch)
 
     def _finish(self, result: core.RolloutResult) -> core.RolloutResult:
-        diverged = int(np.asarray(result.diverged).sum())
-        if diverged:
-            self.num_diverged += diverged
-            warnings.warn(f"native backend: {diverged} rollout(s) diverged (NaN/inf or reset) and count as falls "
-                          f"with the worst return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=4)
+        self.num_diverged = common.count_diverged("native", result, self.num_diverged, "NaN/inf or reset")
         return result

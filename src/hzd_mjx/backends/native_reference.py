@@ -16,7 +16,6 @@ member's weights in place instead of copying them out of the flat vector.
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Any, Callable
 
 import jax
@@ -65,7 +64,7 @@ class ReferenceBackend:
         if ranges.models_enabled or ranges.latency_enabled:
             key = "env.randomize.latency_s" if ranges.latency_enabled else "env.randomize"
             raise ConfigError(f"config: {key}: the JAX reference steps one model with whole ticks; the native "
-                              "backend (train.native_tick=numba) randomizes")
+                              "backend (`NativeBackend`, the numba kernel) randomizes")
         if self.model is None:
             self.model = common.make_training_model(self.config)
         self.index = index = common.ModelIndex.of(self.model)
@@ -201,18 +200,9 @@ class ReferenceBackend:
 
     def evaluate(self, thetas: np.ndarray, keys: jax.Array) -> core.RolloutResult:
         """Rollouts of thetas (N, P) with reset keys (N,); N any multiple of num_envs."""
-        thetas = np.asarray(thetas)
-        if thetas.shape[0] % self.num_envs:
-            raise ValueError(f"{thetas.shape[0]} rollouts do not split into batches of {self.num_envs} simulations")
-        episodes = self._episodes(keys)
-        results = [self.rollout(thetas[s:s + self.num_envs], jax.tree.map(lambda x: x[s:s + self.num_envs], episodes))
-                   for s in range(0, thetas.shape[0], self.num_envs)]
-        return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+        return common.in_batches(np.asarray(thetas), self._episodes(keys), self.num_envs,
+                                 lambda rows, batch_thetas, batch_episodes: self.rollout(batch_thetas, batch_episodes))
 
     def _finish(self, result: core.RolloutResult) -> core.RolloutResult:
-        diverged = int(np.asarray(result.diverged).sum())
-        if diverged:
-            self.num_diverged += diverged
-            warnings.warn(f"reference backend: {diverged} rollout(s) diverged (NaN/inf or reset) and count as falls "
-                          f"with the worst return ({self.num_diverged} so far)", RuntimeWarning, stacklevel=3)
+        self.num_diverged = common.count_diverged("reference", result, self.num_diverged, "NaN/inf or reset")
         return result
