@@ -61,6 +61,15 @@ def _finish(processes: list[subprocess.Popen], timeout_s: float = 300) -> list[t
     return results
 
 
+def _wait_for_a_checkpoint(run_dir, processes: list[subprocess.Popen], timeout_s: float = 600) -> None:
+    """Returns once run_dir holds a checkpoint; fails if a process ends first or none comes within timeout_s."""
+    deadline = time.time() + timeout_s
+    while not CheckpointManager(run_dir).generations() and time.time() < deadline:
+        assert all(p.poll() is None for p in processes), _finish(processes)
+        time.sleep(0.01)
+    assert CheckpointManager(run_dir).generations(), f"no checkpoint within {timeout_s} s"
+
+
 def _completed(processes: list[subprocess.Popen]) -> list[str]:
     results = _finish(processes)
     for status, out, err in results:
@@ -92,11 +101,7 @@ def _sha(run_dir) -> str:
 def test_a_killed_process_stops_the_other_with_one_line_and_resume_loses_nothing(tmp_path, env, straight, victim):
     run_dir = tmp_path / "run"
     processes = _start(run_dir, env, 2)
-    deadline = time.time() + 600
-    while not CheckpointManager(run_dir).generations() and time.time() < deadline:
-        assert all(p.poll() is None for p in processes), _finish(processes)
-        time.sleep(0.01)
-    assert CheckpointManager(run_dir).generations(), "no checkpoint within 600 s"
+    _wait_for_a_checkpoint(run_dir, processes)
     processes[victim].send_signal(signal.SIGKILL)
     killed_at = time.time()
     (survivor,) = [p for i, p in enumerate(processes) if i != victim]
@@ -119,10 +124,7 @@ def test_a_killed_process_stops_the_other_with_one_line_and_resume_loses_nothing
 def test_a_signal_to_one_process_stops_both_at_the_same_generation(tmp_path, env, straight):
     run_dir = tmp_path / "run"
     processes = _start(run_dir, env, 2)
-    deadline = time.time() + 600
-    while not CheckpointManager(run_dir).generations() and time.time() < deadline:
-        assert all(p.poll() is None for p in processes), _finish(processes)
-        time.sleep(0.01)
+    _wait_for_a_checkpoint(run_dir, processes)
     processes[1].send_signal(signal.SIGTERM)  # Ctrl-C or SIGTERM reaches the process it was sent to only
     results = _finish(processes, timeout_s=STOP_WITHIN_S)
     for status, out, err in results:
