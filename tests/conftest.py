@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import pytest
+
+from hzd_mjx import compile_cache
+
+# The command-line tools' XLA compilation cache (`hzd_mjx.compile_cache`), for this test process and every
+# process a test starts, in a folder of the checkout's own instead of the user's: a program compiled once (the
+# smoke run's ask and tell, a backend's rollout) is loaded from disk by every later process that compiles it.
+os.environ.setdefault(compile_cache.ENV, str(pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"))
+compile_cache.configure()  # before any test imports JAX
 
 REFERENCE_DIR = pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference"
 

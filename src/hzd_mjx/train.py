@@ -25,8 +25,7 @@ import sys
 import time
 
 from hzd_mjx import config as config_lib
-from hzd_mjx import lost_process, rundir, usage
-from hzd_mjx.checkpoint import CheckpointError, CheckpointManager
+from hzd_mjx import compile_cache, lost_process, rundir, usage
 
 DEFAULT_CPU_PRESET = "recipe"  # configs/recipe.yaml: stages and gates, ends at the first passing checkpoint
 DEFAULT_GPU_PRESET = "gpu"
@@ -133,6 +132,8 @@ def check_run_dir(run_dir: pathlib.Path, resume: bool, writer: bool) -> list[int
     resume appends to metrics.jsonl and gates.jsonl, their torn last lines are removed, which it says
     (`rundir.check_records`). Only the writing process (process 0) checks.
     """
+    from hzd_mjx.checkpoint import CheckpointManager
+
     complete = CheckpointManager(run_dir).generations()  # a temporary left by a killed write is no checkpoint
     if not writer:
         return complete
@@ -172,6 +173,9 @@ def _joined_several_processes() -> bool:
 
 
 def _main(argv: list[str] | None) -> int:
+    compile_cache.configure()  # before JAX is first imported (`hzd_mjx.checkpoint` imports it)
+    from hzd_mjx.checkpoint import CheckpointError
+
     try:
         args = build_parser().parse_args(argv)
         check_distributed(args)

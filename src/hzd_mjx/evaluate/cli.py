@@ -30,6 +30,7 @@ import os
 import pathlib
 import sys
 
+from hzd_mjx import compile_cache
 from hzd_mjx.evaluate import scenarios as scenarios_lib
 from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_dir, help_epilog
 
@@ -292,6 +293,7 @@ def _run(args: argparse.Namespace, plan: tuple[list, set[str]], loaded: tuple, p
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m hzd_mjx.evaluate`: 0 done, 1 some task failed, 2 bad input (one line on stderr)."""
+    compile_cache.configure()  # before JAX is first imported
     try:
         args = build_parser().parse_args(argv)
         if args.list:

@@ -23,6 +23,7 @@ import pathlib
 import sys
 import time
 
+from hzd_mjx import compile_cache
 from hzd_mjx.evaluate import scenarios as scenarios_lib
 from hzd_mjx.play import keys as keys_lib
 from hzd_mjx.usage import ArgumentParser, UsageError, check_writable_file, help_epilog
@@ -212,6 +213,7 @@ def run_viewer(player) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    compile_cache.configure()  # before JAX is first imported
     try:
         args = build_parser().parse_args(argv)
         _check_args(args)
