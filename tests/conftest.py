@@ -39,3 +39,15 @@ def feet_model():
     from hzd_mjx.robot import cassie
 
     return cassie.make_model("feet")
+
+
+# The files whose module fixtures compile or simulate for minutes (benchmarks/RESULTS.md, "Test suite"), longest
+# first. `pytest -n 2 --dist loadfile` hands whole files to whichever worker is free, in collection order: these
+# go first so that the short files fill in around them and both workers finish together.
+LONGEST_FIRST = ("test_peers.py", "test_process_faults.py", "test_backends.py", "test_eval_outputs.py",
+                 "test_brax_env.py", "test_faults.py", "test_eval_parity.py", "test_sharding.py", "test_train.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order

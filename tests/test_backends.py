@@ -1,4 +1,4 @@
-"""Both physics backends on the same task: cross-check, common random numbers, NaN safety, 64 x 1 s."""
+"""Both physics backends on the same task: cross-check, common random numbers, NaN safety, 64 members agreeing."""
 
 from __future__ import annotations
 
@@ -121,47 +121,33 @@ def test_nan_in_one_mjx_rollout_is_a_fall_with_the_worst_return(mjx_backend, the
         assert np.all(np.isfinite(leaf))
 
 
-@pytest.mark.slow
-def test_64_rollouts_of_a_quarter_second_on_both_backends():
-    """Batch 64 (jax 0.10.2 deadlocked a vmapped mjx.step of Cassie from batch 32 on CPUs)."""
-    config = config_lib.load_config(None, ["env.episode_steps=500"])  # 0.25 s at 0.5 ms
-    keys = jax.random.split(jax.random.PRNGKey(0), 64)
-    native = make_backend(config, "native", num_envs=64)
-    policy = native.task.policy
-    thetas = np.stack([np.asarray(policy.init(jax.random.PRNGKey(i))) for i in range(64)])
-    native_result = native.evaluate(thetas, keys)
-    mjx_result = make_backend(config, "mjx").evaluate(thetas, keys)
-    for result in (native_result, mjx_result):
-        assert result.total_return.shape == (64,) and result.terms.shape == (64, 10)
-        assert np.all(np.isfinite(result.total_return))
-        assert np.all((result.length_steps > 0) & (result.length_steps <= 500))
-
-
 def test_auto_backend_is_native_on_cpu():
     assert resolve_backend("auto") == "native"
 
 
 # MJX (float32) against native (float64) on the recipe's training model (500 Hz, feet contacts), over an ES
-# population around a fresh initialisation: 2.5-s episodes, in which most of these members fall. Each member's
-# return must agree within RETURN_RTOL and each member must fall on both backends or on neither. Why 5 %: the
-# two backends integrate the same model in different precisions, so their states part slowly (0.5 s: < 5 mm,
-# the test above) and a fall comes a few ticks earlier or later; over 64 such members at 5 s,
-# benchmarks/backend_agreement.py measured a median relative return difference of 0.06 % and a largest of 3.1 %
-# (benchmarks/RESULTS.md, "MJX against native"). A real bug on either side (a wrong contact, gain, sign or rate)
-# moves returns by far more than that, or changes who falls.
+# population of 64 around a fresh initialisation (batch 64: jax 0.10.2 deadlocked a vmapped mjx.step of Cassie
+# from batch 32 on CPUs): 1.6-s episodes, in which some of these members fall. Each member's return must agree
+# within RETURN_RTOL and each member must fall on both backends or on neither. Why 5 %: the two backends
+# integrate the same model in different precisions, so their states part slowly (0.5 s: < 5 mm, the test above)
+# and a fall comes a few ticks earlier or later; over 64 such members at 5 s, benchmarks/backend_agreement.py
+# measured a median relative return difference of 0.06 % and a largest of 3.1 % (benchmarks/RESULTS.md, "MJX
+# against native"). A real bug on either side (a wrong contact, gain, sign or rate) moves returns by far more
+# than that, or changes who falls.
 RETURN_RTOL = 0.05
-AGREEMENT_MEMBERS = 8
+AGREEMENT_MEMBERS = 64
+AGREEMENT_TICKS = 800  # 1.6 s at 2 ms
 
 
-@pytest.mark.slow
-def test_mjx_and_native_agree_on_the_recipes_training_episodes():
+@pytest.fixture(scope="module")
+def recipe_population():
+    """(config, native result, MJX result) of one population on the recipe's first stage, both as numpy."""
     from hzd_mjx import es
     from hzd_mjx.hzd.policy import make_policy
 
-    base = config_lib.load_config("recipe")
-    config = config_lib.stage_config(base, 0)
-    env = dataclasses.replace(config.env, episode_steps=800)  # 1.6 s at 2 ms
-    config = dataclasses.replace(config, env=env, es=dataclasses.replace(config.es, population_size=AGREEMENT_MEMBERS))
+    config = config_lib.stage_config(config_lib.load_config("recipe"), 0)
+    config = dataclasses.replace(config, env=dataclasses.replace(config.env, episode_steps=AGREEMENT_TICKS),
+                                 es=dataclasses.replace(config.es, population_size=AGREEMENT_MEMBERS))
     policy = make_policy(config.policy)
     strategy, params = es.make_policy_es(config.es, policy)
     state = strategy.init(policy.init(jax.random.PRNGKey(0)), params)
@@ -169,8 +155,22 @@ def test_mjx_and_native_agree_on_the_recipes_training_episodes():
     population = np.asarray(population)
     native = make_backend(config, "native", num_envs=AGREEMENT_MEMBERS).evaluate(population, keys)
     mjx = make_backend(config, "mjx").evaluate(population, keys)
-    native, mjx = (jax.tree.map(np.asarray, r) for r in (native, mjx))
-    fell_native, fell_mjx = (r.length_steps < env.episode_steps for r in (native, mjx))
+    return config, *(jax.tree.map(np.asarray, r) for r in (native, mjx))
+
+
+@pytest.mark.slow
+def test_64_rollouts_on_both_backends_are_well_formed(recipe_population):
+    config, *results = recipe_population
+    for result in results:
+        assert result.total_return.shape == (AGREEMENT_MEMBERS,) and result.terms.shape[0] == AGREEMENT_MEMBERS
+        assert np.all(np.isfinite(result.total_return))
+        assert np.all((result.length_steps > 0) & (result.length_steps <= config.env.episode_steps))
+
+
+@pytest.mark.slow
+def test_mjx_and_native_agree_on_the_recipes_training_episodes(recipe_population):
+    config, native, mjx = recipe_population
+    fell_native, fell_mjx = (r.length_steps < config.env.episode_steps for r in (native, mjx))
     assert fell_native.any() and not fell_native.all(), "the episodes should end some members, not all"
     np.testing.assert_array_equal(fell_mjx, fell_native)
     np.testing.assert_allclose(mjx.total_return, native.total_return, rtol=RETURN_RTOL)
