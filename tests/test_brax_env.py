@@ -58,7 +58,7 @@ def _motor_dofs(env) -> np.ndarray:
 
 @pytest.mark.slow
 def test_reset_and_step_jit_and_give_finite_observations_of_the_declared_size(env, config, key, first, step_fn):
-    assert env.observation_size == brax_env.OBSERVATION_SIZE == 41
+    assert env.observation_size == brax_env.OBSERVATION_SIZE == 42
     assert env.action_size == 10 and env.backend == "mjx"
     state = first
     for _ in range(3):

@@ -248,7 +248,7 @@ def _joint_trajectory(t):
 @pytest.mark.slow
 def test_phase_swaps_start_posture_and_impact_invariance(tick_fns, theta):
     cfg, tick = tick_fns["default"]
-    state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(3))
     assert int(state.stance) == symmetry.RIGHT
     swaps = []
     previous = state
@@ -256,7 +256,7 @@ def test_phase_swaps_start_posture_and_impact_invariance(tick_fns, theta):
         t = i * DT
         q14 = _joint_trajectory(t)
         robot = synthetic_robot(t, q14)
-        state, targets = tick(theta, state, robot, jnp.zeros(2))
+        state, targets = tick(theta, state, robot, jnp.zeros(3))
         tau = float(controller.phase(cfg, state, robot.time_s))
         if int(state.step_count) != int(previous.step_count):
             swaps.append(t)
@@ -289,10 +289,10 @@ def test_nominal_step_end_posture_carries_targets_not_measurements(tick_fns, the
     the knees end every step where they began the first, the swing hip pitch gathers the pitch offsets."""
     cfg, tick = tick_fns["nominal"]
     q0 = _joint_trajectory(0.0)
-    state = controller.init_state(cfg, synthetic_robot(0.0, q0), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0, q0), jnp.zeros(3))
     first_end = symmetry.role_to_joints(controller.bezier_coefficients(state)[:, 5], state.stance, jnp.zeros(2))
     previous, offsets = state, []
-    command = jnp.array([0.3, -0.1])
+    command = jnp.array([0.3, -0.1, 0.0])
     for i in range(1, 1101):
         t = i * DT
         robot = synthetic_robot(t, _joint_trajectory(t)).replace(pelvis_linvel=jnp.array([0.1 * np.sin(t), 0.05, 0.0]))
@@ -335,7 +335,7 @@ def test_width_and_lean_leaks_shrink_the_carried_hip_rolls(tick_fns, theta):
     cfg, tick = tick_fns["leaky"]
     rolls = [symmetry.leg_motor_index(side, symmetry.HIP_ROLL) for side in (symmetry.LEFT, symmetry.RIGHT)]
     others = [j for j in range(10) if j not in rolls]
-    state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0, _joint_trajectory(0.0)), jnp.zeros(3))
     previous, swaps = state, 0
     for i in range(1, 1101):
         t = i * DT
@@ -356,9 +356,9 @@ def test_width_and_lean_leaks_shrink_the_carried_hip_rolls(tick_fns, theta):
 
 def test_last_tick_of_a_step_aims_at_the_end_posture(tick_fns, theta):
     cfg, tick = tick_fns["default"]
-    state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(3))
     for i in range(1, 350):
-        state, targets = tick(theta, state, synthetic_robot(i * DT), jnp.zeros(2))
+        state, targets = tick(theta, state, synthetic_robot(i * DT), jnp.zeros(3))
     assert int(state.step_count) == 0
     end = symmetry.role_to_joints(controller.bezier_coefficients(state)[:, 5], state.stance, jnp.zeros(2))
     driven = [j for j in range(10) if j not in (4, 9)]
@@ -370,8 +370,8 @@ def test_gains_feet_and_torso_terms(tick_fns, theta):
     cfg, tick = tick_fns["default"]
     robot = synthetic_robot(0.0)
     tilted = robot.replace(pelvis_quat=jnp.asarray(_quat_from_rpy(0.1, 0.1, 0.0), jnp.float32))
-    state = controller.init_state(cfg, robot, jnp.zeros(2))
-    state, targets = tick(theta, state, tilted.replace(time_s=jnp.float32(DT)), jnp.zeros(2))
+    state = controller.init_state(cfg, robot, jnp.zeros(3))
+    state, targets = tick(theta, state, tilted.replace(time_s=jnp.float32(DT)), jnp.zeros(3))
     stance_foot, swing_foot = 9, 4  # right stance: right foot passive
     assert float(targets.kp[stance_foot]) == 0 and float(targets.kd[stance_foot]) == 0
     assert float(targets.kp[swing_foot]) == cfg.kp[4] and float(targets.kd[swing_foot]) > 0
@@ -392,7 +392,7 @@ def test_foot_placement_offsets_and_step_averages(tick_fns, theta):
     cfg, tick = tick_fns["fixed_kfp"]
     yaw = np.pi / 2
     world_v = (0.2, 0.5, 0.0)  # heading frame (facing +y): forward 0.5, lateral -0.2
-    command = jnp.array([0.3, 0.0])
+    command = jnp.array([0.3, 0.0, 0.0])
     runs = {}
     # "on_command" moves at the commanded heading-frame velocity (0.3, 0): no foot-placement offset.
     for name, velocity in (("moving", world_v), ("on_command", (0.0, 0.3, 0.0))):
@@ -432,9 +432,9 @@ def test_lateral_derivative_differences_mid_steps_or_step_means(policy, theta, l
     tick = jax.jit(controller.make_tick_fn(cfg, policy, DT))
     a, b, c = 0.1, -0.25, 0.05
     velocity = lambda t: (0.0, (a, b, c)[min(int((t + 0.5 * DT) / cfg.step_time_s), 2)], 0.0)  # noqa: E731
-    state = controller.init_state(cfg, synthetic_robot(0.0, linvel=velocity(0.0)), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0, linvel=velocity(0.0)), jnp.zeros(3))
     for i in range(1, 900):
-        state, _ = tick(theta, state, synthetic_robot(i * DT, linvel=velocity(i * DT)), jnp.zeros(2))
+        state, _ = tick(theta, state, synthetic_robot(i * DT, linvel=velocity(i * DT)), jnp.zeros(3))
     assert int(state.step_count) == 2 and bool(state.mid_captured)
     np.testing.assert_allclose(state.avg_velocity[1], b, atol=1e-5)
     np.testing.assert_allclose(state.avg_velocity_prev[1], a, atol=1e-5)
@@ -446,19 +446,19 @@ def test_lateral_derivative_differences_mid_steps_or_step_means(policy, theta, l
 def test_touchdown_swap(tick_fns, theta):
     for name, expected_swap in (("touchdown", 0.176), ("default", 0.35)):
         cfg, tick = tick_fns[name]
-        state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(2))
+        state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(3))
         swap_time = None
         for i in range(1, 360):
             # The swing foot is always on the floor: a touchdown, once the step is half over.
-            state, _ = tick(theta, state, synthetic_robot(i * DT, foot_z=(0.0, 0.0)), jnp.zeros(2))
+            state, _ = tick(theta, state, synthetic_robot(i * DT, foot_z=(0.0, 0.0)), jnp.zeros(3))
             if int(state.step_count) == 1 and swap_time is None:
                 swap_time = i * DT
         assert swap_time == pytest.approx(expected_swap, abs=0.5 * DT), name
     # With the swing foot in the air, no early swap.
     cfg, tick = tick_fns["touchdown"]
-    state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(2))
+    state = controller.init_state(cfg, synthetic_robot(0.0), jnp.zeros(3))
     for i in range(1, 300):
-        state, _ = tick(theta, state, synthetic_robot(i * DT, foot_z=(0.1, 0.0)), jnp.zeros(2))
+        state, _ = tick(theta, state, synthetic_robot(i * DT, foot_z=(0.1, 0.0)), jnp.zeros(3))
     assert int(state.step_count) == 0
 
 
@@ -466,8 +466,8 @@ def test_observation_worked_values(policy):
     cfg = ControllerConfig()
     robot = synthetic_robot(0.0, linvel=(0.25, 0.0, 0.0)).replace(
         pelvis_quat=jnp.asarray(_quat_from_rpy(0.0, 0.1, 0.0), jnp.float32))
-    state = controller.init_state(cfg, robot, jnp.array([0.25, 0.1]))
-    obs = controller.observation(policy.cfg, state, robot, jnp.array([0.25, 0.1]))
+    state = controller.init_state(cfg, robot, jnp.array([0.25, 0.1, 0.0]))
+    obs = controller.observation(policy.cfg, state, robot, jnp.array([0.25, 0.1, 0.0]))
     assert obs.shape == (12,)
     # vx 0.25 in [-1, 1.5] -> 0; vy 0.1 in [-0.5, 0.5] -> 0.1; pitch 0.1 in [-0.5, 0.5] -> 0.1.
     np.testing.assert_allclose(np.asarray(obs)[[0, 1, 2, 3, 4, 5, 7]], [0.0, 0.1, 0.0, 0.0, 0.0, -0.1, 0.1], atol=1e-5)
@@ -492,11 +492,12 @@ def test_mirror_observation_makes_left_stance_see_the_mirrored_right_stance(mirr
     cfg = ControllerConfig()
     robot = synthetic_robot(0.3, linvel=(0.4, 0.2, 0.0)).replace(
         pelvis_quat=jnp.asarray(_quat_from_rpy(0.12, -0.05, 0.2), jnp.float32), pelvis_angvel=jnp.array([0.7, -0.3, 0.5]))
-    command, flip = jnp.array([0.3, 0.15]), jnp.array([1.0, -1.0])
+    command, flip = jnp.array([0.3, 0.15, 0.2]), jnp.array([1.0, -1.0, -1.0])
     right = controller.init_state(cfg, robot, command).replace(
-        stance=jnp.int32(symmetry.RIGHT), avg_velocity=jnp.array([0.35, 0.1]), avg_error=jnp.array([0.05, -0.05]))
-    left = right.replace(stance=jnp.int32(symmetry.LEFT), avg_velocity=right.avg_velocity * flip,
-                         avg_error=right.avg_error * flip)
+        stance=jnp.int32(symmetry.RIGHT), avg_velocity=jnp.array([0.35, 0.1]), avg_error=jnp.array([0.05, -0.05]),
+        heading_d=jnp.float32(0.1))
+    left = right.replace(stance=jnp.int32(symmetry.LEFT), avg_velocity=right.avg_velocity * flip[:2],
+                         avg_error=right.avg_error * flip[:2], heading_d=-right.heading_d)
     obs_right = np.asarray(controller.observation(policy_cfg, right, robot, command))
     obs_left = np.asarray(controller.observation(policy_cfg, left, _mirrored(robot), command * flip))
     lateral = policy_lib.MIRROR_SIGNS < 0
@@ -531,7 +532,7 @@ def test_jit_vmap_over_64_candidates_gives_finite_torques_within_limits(policy, 
         )
 
     robots = jax.vmap(random_robot)(jax.random.split(keys[2], num))
-    commands = jax.random.uniform(keys[3], (num, 2), minval=-0.5, maxval=1.0)
+    commands = jax.random.uniform(keys[3], (num, 3), minval=-0.5, maxval=1.0)
     limit = jnp.asarray(layout.motor_torque_limit, jnp.float32)
 
     @jax.jit
@@ -577,7 +578,7 @@ def test_random_policy_takes_alternating_steps_in_mujoco(model, layout, tick_fns
     mujoco.mj_forward(model, data)
     substeps = int(round(DT / model.opt.timestep))
     assert substeps == 2
-    command = jnp.zeros(2)
+    command = jnp.zeros(3)
     state = controller.init_state(cfg, robot_state(model, data, layout), command)
     foot_start = data.site_xpos[layout.foot_sites][:, 2].copy()
     stances, lift = [], {}

@@ -84,7 +84,7 @@ def test_policy_matches_jax(policy):
 def test_init_state_matches_jax(policy):
     config = config_lib.Config()
     rng = np.random.default_rng(1)
-    robot, command = _robot(rng, 0.25), np.float32([0.4, -0.1])
+    robot, command = _robot(rng, 0.25), np.float32([0.4, -0.1, 0.3])
     numpy_state = export.make_controller(config, _theta(policy, 0)).init_state(robot, command)
     _assert_close(controller.init_state(config.controller, robot, command), numpy_state.controller_state(), "state")
 
@@ -100,7 +100,7 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
         num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
         avg_velocity_prev=uniform(-1, 1, 2),
         mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
-        foot_offset=uniform(-0.2, 0.2, 2), params=decode(jnp.asarray(outputs), config_lib.Config().controller),
+        foot_offset=uniform(-0.2, 0.2, 2), heading_d=uniform(-3, 3), turn_delta=uniform(-0.3, 0.3), params=decode(jnp.asarray(outputs), config_lib.Config().controller),
     )
 
 
@@ -114,7 +114,7 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
     cfg, dt = config.controller, config.env.control_dt_s
     tick = jax.jit(controller.make_tick_fn(cfg, policy, dt))
     rng = np.random.default_rng(2 + touchdown_swap)
-    template = controller.init_state(cfg, _robot(rng, 0.0), jnp.zeros(2))
+    template = controller.init_state(cfg, _robot(rng, 0.0), jnp.zeros(3))
     cases = 0
     for seed in range(3):
         theta = _theta(policy, seed)
@@ -129,7 +129,7 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
                 continue
             robot = _robot(rng, time_s, heights)
             state = _random_state(template, rng, time_s, elapsed)
-            command = rng.uniform([-0.5, -0.3], [1.0, 0.3]).astype(np.float32)
+            command = rng.uniform([-0.5, -0.3, -0.5], [1.0, 0.3, 0.5]).astype(np.float32)
             state_np, targets_np = numpy_controller.tick(export.state_of(state), robot, command)
             state_jax, targets_jax = tick(jnp.asarray(theta), _as_jax(template, state), robot, jnp.asarray(command))
             _assert_close(targets_jax, targets_np, "targets")
@@ -138,14 +138,17 @@ def test_tick_matches_jax_on_random_states(policy, touchdown_swap, step_end_post
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation, leak",
-                         [("measured", "mid_step", False, 0.0), ("nominal", "mid_step", False, 0.0),
-                          ("nominal", "step_means", False, 0.0), ("nominal", "step_means", True, 0.2)])
-def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative, mirror_observation, leak):
-    """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures.
+@pytest.mark.parametrize("step_end_posture, lateral_derivative, mirror_observation, leak, yaw_rate",
+                         [("measured", "mid_step", False, 0.0, 0.0), ("nominal", "mid_step", False, 0.0, 0.0),
+                          ("nominal", "step_means", False, 0.0, 0.0), ("nominal", "step_means", True, 0.2, 0.0),
+                          ("measured", "mid_step", True, 0.0, 0.4), ("nominal", "step_means", True, 0.2, -0.4)])
+def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_derivative, mirror_observation, leak,
+                                              yaw_rate):
+    """Many ticks in a row, each controller fed its own state, crossing leg swaps and mid-step captures (and,
+    turning, the commanded heading, the heading feedback and the hip-yaw offsets).
     A step time off the tick grid keeps float32 and float64 on the same side of every threshold."""
     config = _config(step_time_s=0.3333, step_end_posture=step_end_posture, lateral_derivative=lateral_derivative,
-                     width_leak=leak, lean_leak=0.5 * leak)
+                     width_leak=leak, lean_leak=0.5 * leak, heading_gain=0.5 if yaw_rate else 0.0)
     if mirror_observation:
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, mirror_observation=True))
         policy = policy_lib.make_policy(config.policy)
@@ -155,7 +158,7 @@ def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_
     numpy_controller = export.make_controller(config, theta)
     rng = np.random.default_rng(5)
     robot = _robot(rng, 0.0)
-    command = np.float32([0.6, 0.1])
+    command = np.float32([0.6, 0.1, yaw_rate])
     state_jax = controller.init_state(cfg, robot, command)
     state_np = numpy_controller.init_state(robot, command)
     for k in range(1, 800):
@@ -165,6 +168,8 @@ def test_tick_matches_jax_over_a_run_of_ticks(policy, step_end_posture, lateral_
         _assert_close(targets_jax, targets_np, f"tick {k} targets")
         _assert_close(state_jax, state_np.controller_state(), f"tick {k} state")
     assert state_np.controller_state().step_count == 2
+    if yaw_rate:
+        assert abs(state_np.controller_state().turn_delta) > 1e-3 and abs(state_np.controller_state().heading_d) > 0.2
 
 
 @pytest.mark.slow
@@ -175,9 +180,9 @@ def test_tick_returns_numpy_and_python_numbers_only():
     robot = RobotState(time_s=0.0, pelvis_pos=np.zeros(3), pelvis_quat=np.array([1.0, 0, 0, 0]), pelvis_linvel=np.zeros(3),
                        pelvis_angvel=np.zeros(3), joint_q=np.zeros(14), joint_dq=np.zeros(14), foot_pos=np.zeros((2, 3)),
                        com_pos=np.zeros(3))
-    state = numpy_controller.init_state(robot, [0.0, 0.0])
+    state = numpy_controller.init_state(robot, [0.0, 0.0, 0.0])
     for k in range(500):
-        state, targets = numpy_controller.tick(state, robot.replace(time_s=k * config.env.control_dt_s), [0.3, 0.0])
+        state, targets = numpy_controller.tick(state, robot.replace(time_s=k * config.env.control_dt_s), [0.3, 0.0, 0.1])
     for leaf in jax.tree.leaves((tuple(state), targets, state.controller_state())):
         assert isinstance(leaf, (np.ndarray, np.generic, float, int, bool)) and not isinstance(leaf, jax.Array)
     assert np.all(np.isfinite(targets.q_des)) and state.controller_state().step_count == 1
@@ -187,7 +192,7 @@ def test_state_round_trips_through_the_kernel_rows(policy):
     """state_of and State.controller_state are inverses on every ControllerState field."""
     config = config_lib.Config()
     rng = np.random.default_rng(9)
-    template = controller.init_state(config.controller, _robot(rng, 0.0), jnp.zeros(2))
+    template = controller.init_state(config.controller, _robot(rng, 0.0), jnp.zeros(3))
     state = _random_state(template, rng, 1.0, 0.2)
     _assert_close(state, export.state_of(state).controller_state(), "state")
 

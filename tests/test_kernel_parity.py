@@ -245,7 +245,7 @@ def test_observation_reads_the_robot_as_the_jax_task(setup):
 
 def test_episode_schedules():
     rng = np.random.default_rng(9)
-    commands = np.array([[0.0, 0.1, 0.0], [1.0, 0.5, -0.1], [2.5, -0.2, 0.2]])
+    commands = np.array([[0.0, 0.1, 0.0, 0.3], [1.0, 0.5, -0.1, 0.0], [2.5, -0.2, 0.2, -0.4]])
     pushes = np.array([[0.5, 0.2, 30.0, 0.0, 0.0], [0.6, 0.3, 0.0, -20.0, 5.0]])
     jax_episode = jepisode.from_schedules(commands, pushes)
     schedules = episode.Schedules(*(np.asarray(getattr(jax_episode, name), np.float64) for name in episode.Schedules._fields))
@@ -290,11 +290,12 @@ def test_reward_terms(setup):
     for _ in range(10):
         jax_robot, robot = random_robot(rng)
         rpy, _, velocity = pelvis_frames(robot)
-        command, torque, step_error = f32(rng.normal(0, 0.5, 2)), f32(rng.normal(0, 30, 10)), f32(rng.normal(0, 0.3, 2))
+        command, torque, step_error = f32(rng.normal(0, 0.5, 3)), f32(rng.normal(0, 30, 10)), f32(rng.normal(0, 0.3, 2))
+        heading_d = float(f32(rng.normal(0, 3.0)))  # several turns' worth: the heading error wraps
         terms = np.zeros(len(names))
-        reward.reward_terms(spec.config, robot, rpy, velocity, command, torque, step_error, terms)
+        reward.reward_terms(spec.config, robot, rpy, velocity, command, torque, step_error, heading_d, terms)
         j = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        expected = np.concatenate([jreward.reward_terms(config.reward, jax_robot, j(command), j(torque)),
+        expected = np.concatenate([jreward.reward_terms(config.reward, jax_robot, j(command), j(torque), j(heading_d)),
                                    jreward.step_terms(config.reward, j(step_error))])
         close(terms, expected, rtol=1e-4, atol=1e-6, err_msg=str(names))
         weights = jreward.weight_vector(config.reward, names)
@@ -305,13 +306,14 @@ def test_reward_terms(setup):
 def _controller_state(config, rng, stance):
     """A random ControllerState and the kernel's rows of it."""
     q = jnp.asarray(f32(rng.normal(0, 0.3, 10)), jnp.float32)
-    base = jcontroller.init_state(config.controller, random_robot(rng)[0], jnp.zeros(2))
+    base = jcontroller.init_state(config.controller, random_robot(rng)[0], jnp.zeros(3))
     values = {"stance": jnp.int32(stance), "step_start_time_s": jnp.float32(f32(0.1)), "step_start_q": q,
               "step_mirror_q": jnp.asarray(f32(rng.normal(0, 0.3, 10)), jnp.float32),
               "step_count": jnp.int32(3), "num_samples": jnp.float32(20.0),
               **{name: jnp.asarray(f32(rng.normal(0, 0.3, 2)), jnp.float32) for name in (
                   "velocity_sum", "error_sum", "avg_velocity", "avg_error", "avg_velocity_prev", "mid_velocity",
-                  "mid_velocity_prev", "foot_offset")}}
+                  "mid_velocity_prev", "foot_offset")},
+              "heading_d": jnp.float32(f32(rng.normal(0, 2.0))), "turn_delta": jnp.float32(f32(rng.normal(0, 0.1)))}
     jax_state = base.replace(**values)
     row, ist = np.zeros(state.FLOAT.size), np.zeros(state.INT.size, np.int64)
     for name, _ in state.FLOAT.fields:
@@ -331,7 +333,7 @@ def test_controller_pieces(setup, stance):
     jax_state, row, ist = _controller_state(config, rng, stance)
     jax_robot, robot = random_robot(rng)
     rpy, rates, _ = pelvis_frames(robot)
-    command = f32(rng.normal(0, 0.5, 2))
+    command = f32(rng.normal(0, 0.5, 3))
     inputs, noise = np.zeros(12), f32(rng.normal(0, 0.05, 12))
     t = spec.tables
     controller.observation(spec.config, row, stance, command, rpy, rates, noise, t.input_low, t.input_span, inputs)
@@ -344,9 +346,9 @@ def test_controller_pieces(setup, stance):
         assert due == bool(jcontroller.swap_due(config.controller, jax_state, jax_robot.replace(
             time_s=jnp.float32(time_s)), config.env.control_dt_s))
     kfp = f32(rng.normal(0, 0.2, 4))
-    controller.capture_mid_step(spec.config, row, ist, 0.6, kfp, command)
+    controller.capture_mid_step(spec.config, row, ist, 0.6, kfp, command[:2])
     captured = jcontroller.capture_mid_step(config.controller, jax_state, jnp.float32(0.6), jnp.asarray(kfp, jnp.float32),
-                                            jnp.asarray(command, jnp.float32))
+                                            jnp.asarray(command[:2], jnp.float32))
     for name in ("mid_velocity", "mid_velocity_prev", "foot_offset"):
         close(row[state.FLOAT[name]], getattr(captured, name), rtol=1e-4, atol=1e-6, err_msg=name)
     assert ist[state.I.mid_captured] == 1 and bool(captured.mid_captured)
@@ -356,6 +358,46 @@ def test_controller_pieces(setup, stance):
     expected = jcontroller.bezier_coefficients(jax_state.replace(params=jax_state.params.replace(
         alpha_free=jnp.asarray(alpha_free.reshape(8, 4), jnp.float32))))
     np.testing.assert_array_equal(alpha.reshape(8, 6), np.asarray(expected, np.float64))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stance", [jsymmetry.LEFT, jsymmetry.RIGHT])
+def test_turning_pieces(setup, stance):
+    """The heading error's wrap, the step's turn (clipped or not), the swap's start posture and turn, and the
+    targets' hip-yaw offsets, against the JAX twin."""
+    config, _, _, _, spec = setup
+    rng = np.random.default_rng(20 + stance)
+    for angle in (*rng.uniform(-20, 20, 20), 0.0, 1.0, -1.0, math.pi / 2):
+        close(frames.wrap_angle(float(f32(angle))), jframes.wrap_angle(jnp.float32(angle)), rtol=1e-5, atol=2e-6)
+    cfg = config.controller
+    for gain, turn_max in ((0.0, 0.3), (0.7, 0.3), (0.7, 0.05)):
+        args = [float(f32(x)) for x in (rng.normal(0, 4), rng.normal(0, 4), rng.normal(0, 0.6))]
+        got = regulators.turn_delta(*args, cfg.step_time_s, gain, turn_max)
+        close(got, jregulators.turn_delta(*map(jnp.float32, args), cfg.step_time_s, gain, turn_max), rtol=1e-5, atol=2e-6)
+        assert abs(got) <= turn_max
+    close(regulators.turn_offsets(0.2, 0.3), jregulators.turn_offsets(jnp.float32(0.2), jnp.float32(0.3)))
+    jax_state, row, ist = _controller_state(config, rng, stance)
+    jax_robot, robot = random_robot(rng)
+    rpy, rates, _ = pelvis_frames(robot)
+    yaw_rate = float(f32(0.4))
+    w = np.zeros(state.SCRATCH.size)
+    w[state.W.q] = np.asarray(jax_robot.joint_q, np.float64)[list(jsymmetry.MOTOR_IN_JOINTS)]
+    controller.swap(spec.config, row, ist, w[state.W.q], float(robot.time_s), rpy[2], yaw_rate, w[state.W.start_q])
+    swapped = jcontroller.swap(cfg, jax_state, jax_robot, jnp.float32(rpy[2]), jnp.float32(yaw_rate))
+    for name in ("turn_delta", "step_start_q", "step_mirror_q"):
+        close(row[state.FLOAT[name]], getattr(swapped, name), rtol=1e-4, atol=1e-6, err_msg=name)
+    assert abs(row[state.F.turn_delta]) > 1e-3
+    tau = 0.3
+    w[state.W.rpy], w[state.W.rates] = rpy, rates
+    alpha_free = f32(rng.normal(0, 0.3, 32))
+    alpha = controller.bezier_coefficients(row, 1 - stance, alpha_free, w)
+    controller.joint_targets(spec.config, row, robot.joint_q, robot.joint_dq, 1 - stance, tau, alpha, w)
+    jax_swapped = swapped.replace(params=swapped.params.replace(alpha_free=jnp.asarray(alpha_free.reshape(8, 4), jnp.float32)))
+    q = jnp.asarray(w[state.W.q], jnp.float32)
+    q_des, dq_des = jcontroller.joint_targets(cfg, jax_swapped, jax_robot, q, jnp.asarray(rpy, jnp.float32),
+                                              jnp.asarray(rates, jnp.float32), jnp.float32(tau))
+    close(w[state.W.q_des], q_des, rtol=1e-4, atol=1e-5)
+    close(w[state.W.dq_des], dq_des, rtol=1e-4, atol=1e-4)
 
 
 def test_the_cache_stamp_covers_every_compiled_source():

@@ -5,7 +5,8 @@ Tick by tick along real trajectories (each tick starts both from the JAX tick's 
 drift hides or excuses a difference): every controller state field, the totals, and the controls and push
 forces written to MuJoCo. Then whole rollouts through `NativeBackend.evaluate`, falls and a NaN included.
 Configurations cover the options the kernel branches on: measured and nominal step ends, leaks, the
-step-means lateral derivative, touchdown swaps, mirrored observations, command changes, pushes, step terms.
+step-means lateral derivative, touchdown swaps, mirrored observations, command changes, pushes, step terms,
+turning (yaw-rate commands, the heading feedback, a turn clipped).
 """
 
 from __future__ import annotations
@@ -35,8 +36,11 @@ VARIANTS = {
                    "controller.lateral_derivative=step_means", "policy.mirror_observation=true", *PUSHES],
     "touchdown": ["env.episode_steps=1200", "controller.touchdown_swap=true", "controller.touchdown_height_m=0.05",
                   *PUSHES],
+    # Turning: yaw-rate commands (resampled, edges included) and the heading feedback.
+    "turning": ["env.episode_steps=1200", "env.command_yaw_rate_range=[-0.5,0.5]", "controller.heading_gain=0.5",
+                "controller.turn_max_rad=0.15", "controller.step_end_posture=nominal", *PUSHES],
 }
-PRESETS = {"default": None, "walk_leaky": "walk", "touchdown": "cpu"}
+PRESETS = {"default": None, "walk_leaky": "walk", "touchdown": "cpu", "turning": None}
 
 
 def _config(name: str) -> config_lib.Config:
@@ -89,7 +93,7 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     carry = ref.initial_carry(thetas, episodes)
     layers = ref.layers(thetas)
     ctrl, xfrc = np.zeros((NUM_ENVS, ref.model.nu)), np.zeros((NUM_ENVS, ref.model.nbody, 6))  # the kernel's outputs
-    expected_time, swaps, falls, captures = 0.0, 0, 0, 0
+    expected_time, swaps, falls, captures, turns = 0.0, 0, 0, 0, []
     for tick in range(config.env.num_ticks):
         state = kernel.start(thetas, carry, episodes)  # the JAX tick's state before this tick
         site_xpos, subtree_com = ref.kinematics()
@@ -119,6 +123,7 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
         swaps += int((ist[:, I.step_count] > before[:, I.step_count]).sum())
         captures += int((ist[:, I.mid_captured] > before[:, I.mid_captured]).sum())
         falls += int((np.asarray(carry.alive) & ~np.asarray(new_carry.alive)).sum())
+        turns.append(np.abs(fs[was][:, [F.heading_d, F.turn_delta]]).max(axis=0, initial=0.0))
         carry = new_carry
         if not alive.any():
             break
@@ -127,6 +132,9 @@ def test_every_tick_matches_the_jax_tick_along_real_trajectories(variant):
     # The trajectories exercised what they were meant to.
     assert swaps >= NUM_ENVS and captures >= 1, (swaps, captures)  # touchdown swaps often come before mid-step
     assert falls >= 1 or name == "default", "no robot fell: termination was not compared"
+    if name == "turning":  # headings were commanded, and some step's turn was clipped
+        heading, turn = np.max(turns, axis=0)
+        assert heading > 0.05 and turn == pytest.approx(config.controller.turn_max_rad), (heading, turn)
 
 
 @pytest.mark.slow
@@ -303,5 +311,5 @@ def test_recorded_rollouts_equal_unrecorded_ones_and_record_every_tick(variant):
         np.testing.assert_allclose(rest.recording.state[b, :20], record.state[b, 30:50], atol=1e-6)
         np.testing.assert_array_equal(rest.recording.ticks[b, :20, :R.force],
                                       record.ticks[b, 30:50, :R.force])
-    commands = record.ticks[0, :record.length[0], R.command:R.command + 2]
+    commands = record.ticks[0, :record.length[0], R.command:R.command + 3]
     assert set(map(tuple, commands.astype(np.float32))) <= set(map(tuple, np.asarray(episodes.command[0])))

@@ -50,15 +50,32 @@ def test_reward_terms_perfect_and_bounded():
     cfg = config_lib.RewardConfig()
     robot = _robot(foot_pos=jnp.array([[0.0, cfg.foot_distance_target_m / 2, 0.0], [0.0, -cfg.foot_distance_target_m / 2, 0.0]]),
                    pelvis_pos=jnp.array([0.0, 0.0, cfg.height_target_m]))
-    terms = reward.reward_terms(cfg, robot, jnp.zeros(2), jnp.zeros(10))
+    terms = reward.reward_terms(cfg, robot, jnp.zeros(3), jnp.zeros(10))
     np.testing.assert_allclose(terms, np.ones(8), atol=1e-6)
     moving = _robot(pelvis_linvel=jnp.array([0.5, -0.2, 0.0]), pelvis_angvel=jnp.array([1.0, 0.0, 0.0]),
                     pelvis_quat=_quat_about(1, 0.2), pelvis_pos=jnp.array([0.3, 0.0, 0.8]))
-    terms = np.asarray(reward.reward_terms(cfg, moving, jnp.array([0.0, 0.0]), jnp.full(10, 20.0)))
+    terms = np.asarray(reward.reward_terms(cfg, moving, jnp.array([0.0, 0.0, 0.0]), jnp.full(10, 20.0)))
     assert np.all((terms >= 0) & (terms <= 1))
     assert np.all(terms[[0, 1, 2, 3, 5, 6]] < 1)  # the terms this state violates
     # vx tracking: exp(-scale * 0.5^2) exactly.
     assert terms[0] == pytest.approx(np.exp(-cfg.vx_scale * 0.25), rel=1e-5)
+
+
+def test_turning_reward_scores_the_heading_error_and_the_yaw_rate_error():
+    """The orientation term scores wrap(yaw - heading_d), the angular-velocity term (wz - commanded yaw rate): a
+    robot turned to its commanded heading and turning at the commanded rate scores 1 on both (wrapped: a
+    heading two turns on is the same heading); the same robot against a zero command does not."""
+    cfg = config_lib.RewardConfig()
+    turned = _robot(pelvis_quat=_quat_about(2, 0.7), pelvis_angvel=jnp.array([0.0, 0.0, 0.4]))
+    index = [config_lib.RewardConfig.TERMS.index(name) for name in ("orientation", "angvel")]
+    for heading_d in (0.7, 0.7 + 4 * np.pi, 0.7 - 2 * np.pi):
+        terms = np.asarray(reward.reward_terms(cfg, turned, jnp.array([0.0, 0.0, 0.4]), jnp.zeros(10), heading_d))
+        np.testing.assert_allclose(terms[index], 1.0, atol=1e-5)
+    terms = np.asarray(reward.reward_terms(cfg, turned, jnp.zeros(3), jnp.zeros(10)))
+    assert terms[index[0]] == pytest.approx(np.exp(-cfg.orientation_scale * 0.49), rel=1e-4)
+    assert terms[index[1]] == pytest.approx(np.exp(-cfg.angvel_scale * 0.16), rel=1e-4)
+    with pytest.raises(ValueError, match=r"shape \(3,\)"):
+        reward.reward_terms(cfg, turned, jnp.zeros(2), jnp.zeros(10))
 
 
 def test_step_terms_score_the_last_steps_mean_error():
@@ -142,10 +159,15 @@ def test_termination_on_feet_distance():
 
 
 def test_command_and_push_schedules():
-    episode = episode_lib.from_schedules(np.array([[0.0, 0.5, 0.0], [2.0, -0.5, 0.3]]),
+    episode = episode_lib.from_schedules(np.array([[0.0, 0.5, 0.0, 0.2], [2.0, -0.5, 0.3, -0.1]]),
                                          np.array([[1.0, 0.1, 25.0, 0.0, 0.0], [1.05, 0.1, 0.0, 5.0, 0.0]]))
-    np.testing.assert_allclose(episode_lib.command_at(episode, 1.99), [0.5, 0.0])
-    np.testing.assert_allclose(episode_lib.command_at(episode, 2.0), [-0.5, 0.3])
+    np.testing.assert_allclose(episode_lib.command_at(episode, 1.99), [0.5, 0.0, 0.2])
+    np.testing.assert_allclose(episode_lib.command_at(episode, 2.0), [-0.5, 0.3, -0.1])
+    # The commanded heading integrates the yaw rate: 0.2 rad/s for 2 s, then -0.1 rad/s.
+    for t, heading in ((0.0, 0.0), (1.0, 0.2), (2.0, 0.4), (3.0, 0.3)):
+        assert float(episode_lib.commanded_heading(episode, t)) == pytest.approx(heading, abs=1e-6)
+    with pytest.raises(ValueError, match=r"\[t, vx, vy, yaw_rate\]"):
+        episode_lib.from_schedules(np.array([[0.0, 0.5, 0.0]]), np.zeros((0, 5)))
     np.testing.assert_allclose(episode_lib.push_force_at(episode, 0.99), [0, 0, 0])
     np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.02), [25, 0, 0])
     np.testing.assert_allclose(episode_lib.push_force_at(episode, 1.07), [25, 5, 0])
@@ -157,13 +179,35 @@ def test_sampled_episodes_respect_ranges_and_keys():
     cfg = config_lib.EnvConfig(command_resample_s=2.0, episode_steps=10000, push_probability=1.0)
     keys = jax.random.split(jax.random.PRNGKey(3), 64)
     episodes = jax.vmap(lambda k: episode_lib.sample_episode(k, cfg))(keys)
-    assert episodes.command.shape == (64, 3, 2)
+    assert episodes.command.shape == (64, 3, 3)
+    np.testing.assert_array_equal(episodes.command[..., 2], 0.0)  # no turning by default
     assert np.all((episodes.command[..., 0] >= -0.5) & (episodes.command[..., 0] <= 1.0))
     assert np.all(np.abs(episodes.command[..., 1]) <= 0.3)
     force = np.linalg.norm(episodes.push_force_N[:, 0], axis=-1)
     assert np.all(force <= 50.0 + 1e-4) and np.any(force > 1.0)
     again = episode_lib.sample_episode(keys[5], cfg)
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[5], b), episodes, again)
+
+
+@pytest.mark.slow
+def test_yaw_rate_commands_come_from_their_own_stream():
+    """env.command_yaw_rate_range: uniform yaw rates in it, with the zero / edge probabilities too, and every other
+    draw of the episode the same as without turning."""
+    plain_cfg = config_lib.EnvConfig(command_resample_s=2.0, episode_steps=10000, push_probability=1.0,
+                                     command_zero_probability=0.2, command_edge_probability=0.3)
+    cfg = dataclasses.replace(plain_cfg, command_yaw_rate_range=(-0.5, 0.3))
+    keys = jax.random.split(jax.random.PRNGKey(5), 500)
+    plain = jax.vmap(lambda k: episode_lib.sample_episode(k, plain_cfg))(keys)
+    turning = jax.vmap(lambda k: episode_lib.sample_episode(k, cfg))(keys)
+    yaw_rate = np.asarray(turning.command[..., 2])
+    assert np.all((yaw_rate >= -0.5) & (yaw_rate <= 0.3)) and yaw_rate.std() > 0.1
+    zero, edge = yaw_rate == 0.0, (yaw_rate == np.float32(-0.5)) | (yaw_rate == np.float32(0.3))
+    assert abs(zero.mean() - 0.2) < 0.04 and abs(edge.mean() - 0.3) < 0.04, (zero.mean(), edge.mean())
+    np.testing.assert_array_equal(np.asarray(turning.command[..., :2]), np.asarray(plain.command[..., :2]))
+    for field in ("joint_noise_rad", "height_noise_m", "command_t_s", "push_t_s", "push_force_N", "latency_steps", "noise_seed"):
+        np.testing.assert_array_equal(np.asarray(getattr(turning, field)), np.asarray(getattr(plain, field)), err_msg=field)
+    with pytest.raises(config_lib.ConfigError, match=r"^config: env.command_yaw_rate_range: expected \[low, high\]"):
+        config_lib.from_dict({"env": {"command_yaw_rate_range": [0.5, -0.5]}})
 
 
 @pytest.mark.slow

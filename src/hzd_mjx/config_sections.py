@@ -108,6 +108,7 @@ class EnvConfig:
     # Commands (heading frame), sampled uniformly; paper: vx in [-0.5, 1.0], vy in [-0.3, 0.3].
     command_vx_range: Range = (-0.5, 1.0)
     command_vy_range: Range = (-0.3, 0.3)
+    command_yaw_rate_range: Range = (0.0, 0.0)  # rad/s, + counter-clockwise from above; own random stream; 0: no turning
     command_resample_s: float = 0.0  # > 0: draw a new command every this many seconds
     # Each change after the first command comes up to this much earlier or later (uniform, s): the changes
     # then fall at every phase of the gait's step clock, not on a grid locked to it. < command_resample_s / 2.
@@ -145,7 +146,8 @@ class EnvConfig:
                f"must be a multiple of the {self.substeps} physics steps per control tick ({prefix}.control_dt_s / {prefix}.physics_dt_s)")
         require(self.solver_iterations >= 1, f"{prefix}.solver_iterations", "must be >= 1")
         require(self.ls_iterations >= 1, f"{prefix}.ls_iterations", "must be >= 1")
-        for name in ("command_vx_range", "command_vy_range", "push_force_range_N", "push_time_range_s", "pelvis_height_range_m"):
+        for name in ("command_vx_range", "command_vy_range", "command_yaw_rate_range", "push_force_range_N", "push_time_range_s",
+                     "pelvis_height_range_m"):
             _check_range(getattr(self, name), f"{prefix}.{name}")
         require(self.command_resample_s >= 0, f"{prefix}.command_resample_s", "must be >= 0")
         jitter = self.command_time_jitter_s
@@ -284,6 +286,10 @@ class ControllerConfig:
     # Eq. (8): level swing foot when q_foot = pelvis pitch - (hip pitch + knee + shin + tarsus) + this.
     # Derived from Cassie's geometry (toe-heel line level at that sum); a test checks it with FK.
     ankle_offset_rad: float = -0.8726646259971648  # -50 deg
+    # Turning (hzd/controller.py): once per step the hip yaws turn the pelvis by the commanded yaw rate times
+    # step_time_s plus this fraction of the heading error expected at the step's end. >= 0; 0 = feed-forward only.
+    heading_gain: float = 0.0
+    turn_max_rad: float = 0.3  # the most one step may turn the pelvis (the hip-yaw offsets' swing), rad; > 0
 
     def check(self, prefix: str = "controller") -> None:
         require(self.step_time_s > 0, f"{prefix}.step_time_s", "must be > 0")
@@ -310,6 +316,8 @@ class ControllerConfig:
                 require(bound[0] >= 0, f"{prefix}.{name}[{i}]", f"gains must be >= 0, got low {bound[0]}")
         require(0 < self.foot_placement_ramp <= 0.5, f"{prefix}.foot_placement_ramp", "must be in (0, 0.5]")
         require(abs(self.ankle_offset_rad) < 3.2, f"{prefix}.ankle_offset_rad", "must be an angle in rad, |value| < pi")
+        require(math.isfinite(self.heading_gain) and self.heading_gain >= 0, f"{prefix}.heading_gain", "must be >= 0")
+        require(math.isfinite(self.turn_max_rad) and self.turn_max_rad > 0, f"{prefix}.turn_max_rad", "must be > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -328,10 +336,10 @@ class PolicyConfig:
     error_vy_range_mps: Range = (-0.5, 0.5)  # step-averaged lateral velocity error
     roll_range_rad: Range = (-0.5, 0.5)  # pelvis ZYX Euler angles
     pitch_range_rad: Range = (-0.5, 0.5)  # pelvis pitch
-    yaw_range_rad: Range = (-0.5, 0.5)  # pelvis yaw (world frame; no heading command yet)
+    yaw_range_rad: Range = (-0.5, 0.5)  # heading error: pelvis yaw - commanded heading, wrapped
     roll_rate_range_radps: Range = (-3.0, 3.0)  # Euler angle rates
     pitch_rate_range_radps: Range = (-3.0, 3.0)  # pitch rate
-    yaw_rate_range_radps: Range = (-3.0, 3.0)  # yaw rate
+    yaw_rate_range_radps: Range = (-3.0, 3.0)  # yaw rate - commanded yaw rate
     # Beyond the paper. True: in left stance the policy sees the mirrored robot (`policy.MIRROR_SIGNS`:
     # the lateral inputs' signs flipped), as its outputs are right-stance coefficients (Eq. 11), so that
     # the controller is mirror-symmetric as a whole. False (the paper's reading): the same inputs in both.

@@ -5,7 +5,7 @@ host twin of `hzd.controller.tick` that the native backend trains and evaluates 
 robot's state. tests/test_export.py checks it against the JAX version.
 
     controller = export.make_controller(config, theta)      # theta: the policy's flat (5069,) vector
-    state = controller.init_state(robot, command)           # robot: a RobotState of NumPy arrays
+    state = controller.init_state(robot, command)           # robot: a RobotState of NumPy arrays; command (vx, vy, yaw_rate)
     state, targets = controller.tick(state, robot, command)  # once per control tick; targets: PDTargets
 
 `State` is the kernel's packed controller state; `State.controller_state` reads it as the JAX
@@ -78,23 +78,34 @@ class Controller:
         return outputs
 
     def init_state(self, robot: RobotState, command) -> State:
-        """`hzd.controller.init_state`: right stance, a step beginning at robot.time_s."""
+        """`hzd.controller.init_state`: right stance, a step beginning at robot.time_s, the commanded heading 0;
+        command (3,): (vx, vy) m/s, yaw rate rad/s."""
         row, ist = np.zeros(FLOAT.size), np.zeros(INT.size, np.int64)
-        kernel_controller.init_state(row, ist, observation.robot_of_row(float(robot.time_s), robot_row(robot)),
-                                     np.asarray(command, np.float64), self.scratch)
+        kernel_controller.init_state(self.spec.config, row, ist,
+                                     observation.robot_of_row(float(robot.time_s), robot_row(robot)),
+                                     _command(command), self.scratch)
         params = np.full(NUM_OUTPUTS, 0.5)
         kernel_params.decode(params, self.spec.tables.output_low, self.spec.tables.output_span)
         return State(row, ist, params)
 
     def tick(self, state: State, robot: RobotState, command) -> tuple[State, PDTargets]:
-        """`hzd.controller.tick`: advances the controller to robot.time_s (s) under command (2,) m/s; returns
+        """`hzd.controller.tick`: advances the controller to robot.time_s (s) under command (3,) (vx, vy m/s, yaw
+        rate rad/s); returns
         the new state (state itself is not changed) and the PD targets (float64)."""
         row, ist, w = state.row.copy(), state.ist.copy(), self.scratch
         kernel_controller.tick_robot(self.spec.config, self.spec.tables, self.theta, row, ist, robot_row(robot),
-                                     float(robot.time_s), np.asarray(command, np.float64), w)
+                                     float(robot.time_s), _command(command), w)
         targets = PDTargets(q_des=w[W.q_des].copy(), dq_des=w[W.dq_des].copy(), kp=w[W.kp].copy(),
                             kd=w[W.kd].copy(), tau_ff=w[W.tau_ff].copy())
         return State(row, ist, w[W.outputs].copy()), targets
+
+
+def _command(command) -> np.ndarray:
+    """A command as a (3,) float64 array; any other shape is an error."""
+    command = np.asarray(command, np.float64)
+    if command.shape != (3,):
+        raise ValueError(f"export: expected a command (vx, vy, yaw_rate) of shape (3,), got {command.shape}")
+    return command
 
 
 def make_controller(config: Config, theta: np.ndarray) -> Controller:

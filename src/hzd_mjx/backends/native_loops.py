@@ -155,7 +155,8 @@ def _record(tick, sim, row, ist, schedules, cfg, state_out, ticks_out):
     ticks_out[R.stance] = ist[I.stance]
     ticks_out[R.step_start_time_s] = row[F.step_start_time_s]
     ticks_out[R_COLUMNS.force] = sim.xfrc[cfg.pelvis_body, :3]
-    ticks_out[R.command], ticks_out[R.command + 1] = command_at(schedules, tick_time(tick, cfg.control_dt_s))
+    ticks_out[R.command], ticks_out[R.command + 1], ticks_out[R.command + 2] = command_at(
+        schedules, tick_time(tick, cfg.control_dt_s))
 
 
 @numba.njit(cache=True, parallel=True)

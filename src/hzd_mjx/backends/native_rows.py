@@ -26,9 +26,10 @@ _ROWS: tuple[tuple[Fields, Any], ...] = ((FLOAT, np.float64), (INT, np.int64))
 # (row, name) of every controller field, in row order; the others are the Carry's.
 CONTROLLER_ROW_FIELDS: tuple[tuple[Fields, str], ...] = tuple(
     (table, name) for table, _ in _ROWS for name, _ in table.fields if name in _CONTROLLER_FIELDS)
-# The controller's continuous memory: its float fields but the step clock and the count of summed ticks.
-MEMORY_FIELDS: tuple[str, ...] = tuple(name for table, name in CONTROLLER_ROW_FIELDS
-                                       if table is FLOAT and name not in ("step_start_time_s", "num_samples"))
+# The controller's continuous memory: its float fields but the step clock, the count of summed ticks and the
+# turning's commanded heading and step turn (the heading is the command's, as the section's yaw is free).
+MEMORY_FIELDS: tuple[str, ...] = tuple(name for table, name in CONTROLLER_ROW_FIELDS if table is FLOAT and name not in (
+    "step_start_time_s", "num_samples", "heading_d", "turn_delta"))
 
 
 def _check_owners() -> None:

@@ -1,9 +1,10 @@
 """One tick of the HZD-inspired controller for ONE environment (pure JAX; jit- and vmap-able).
 
 Per tick (the policy rate, e.g. 1 kHz):
+  0. advance the commanded heading heading_d by the commanded yaw rate times dt;
   1. swap legs when the step is over: tau reaches 1 (Eq. 3, time-based as in the paper) or, with
      `touchdown_swap`, the swing foot touches down once tau > 0.5; record the step-start posture
-     (alpha[0], Eq. 12) and the step's mean velocities;
+     (alpha[0], Eq. 12), the step's mean velocities and the step's turn (below);
   2. evaluate the policy on the 12-number reduced state and decode its 45 outputs (Eqs. 9, 10);
   3. at mid-step (tau = 0.5) take v[k], the mean heading-frame velocity over the step's first half,
      and compute the foot-placement offsets (Eqs. 4, 5), ramped in over the second half;
@@ -43,6 +44,18 @@ and the per-step means can still alternate (the pelvis swings a few cm further t
 returns); with "step_means" the derivative term integrates exactly that alternation into the width, until
 the per-step means, which the evaluation scores, stop alternating.
 
+Turning (beyond the paper): a command is (vx, vy, yaw_rate) (m/s, m/s, rad/s; + counter-clockwise seen from
+above). heading_d, the commanded heading, is 0 at `init_state` (an episode starts facing world +x, yaw 0)
+and integrates the yaw rate. The policy's yaw input is the heading error wrap(yaw - heading_d) and its yaw-rate
+input (yaw rate - commanded yaw rate); with a zero yaw rate both are the measured ones. At each swap (and at
+init) the step's turn delta = `regulators.turn_delta` is fixed: the commanded yaw over the step plus
+`heading_gain` times the heading error expected at its end, clipped to +-`turn_max_rad`. The hip yaws then get
+`regulators.turn_offsets` in joint coordinates, after the role mapping (stance delta (1/2 - tau), swing
+delta (tau - 1/2)): the planted stance hip yaw falls by delta, which turns the pelvis by +delta. The Bezier
+curves stay those of a straight gait: the offsets at tau = 0 are taken off the measured step-start hip yaws
+before they become alpha[0] (`step_start_q`, and the measured step-end posture), and the nominal end posture
+carries none, so q_des at tau = 0 is the measured posture. With a zero turn everything is as without it.
+
 Averaged velocities (policy inputs): per-step means. `avg_velocity` and `avg_error` are the means of
 the heading-frame (vx, vy) and of (v - command) over the last completed step, updated at each swap
 (at the start, the initial velocity and its error).
@@ -74,7 +87,7 @@ class ControllerState:
 
     stance: jax.Array  # () int32, stance side: symmetry.LEFT (0) or symmetry.RIGHT (1)
     step_start_time_s: jax.Array  # () s, t^- of Eq. (3)
-    step_start_q: jax.Array  # (10,) rad, motor joints at the start of the step: alpha[0], Eq. (12)
+    step_start_q: jax.Array  # (10,) rad, motor joints at the step's start less the turn offsets at tau = 0: alpha[0], Eq. (12)
     step_mirror_q: jax.Array  # (10,) rad, the posture whose role swap ends the step (alpha[5]; module docstring)
     step_count: jax.Array  # () int32, leg swaps so far
     velocity_sum: jax.Array  # (2,) m/s, sum of heading-frame (vx, vy) over this step's ticks
@@ -87,6 +100,8 @@ class ControllerState:
     mid_velocity_prev: jax.Array  # (2,) m/s, v[k-1]
     mid_captured: jax.Array  # () bool, v[k] already taken in this step
     foot_offset: jax.Array  # (2,) rad, [swing hip pitch, swing hip roll] offsets, Eqs. (4, 5)
+    heading_d: jax.Array  # () rad, the commanded heading: 0 at init_state, + yaw_rate dt every tick (unwrapped)
+    turn_delta: jax.Array  # () rad, this step's turn (`regulators.turn_delta`), fixed at the swap
     params: ControllerParams  # latest decoded policy outputs
 
 
@@ -101,15 +116,36 @@ def _orientation(robot: RobotState) -> tuple[jax.Array, jax.Array, jax.Array]:
     return rpy, rates, frames.heading_velocity(robot.pelvis_linvel, rpy[2])
 
 
-def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> ControllerState:
-    """The controller at the start of an episode: right stance, a step beginning at robot.time_s.
+def _command(command: jax.Array, dtype) -> jax.Array:
+    """The command as a (3,) array of dtype: (vx, vy) m/s, yaw rate rad/s; any other shape is an error."""
+    command = jnp.asarray(command, dtype)
+    if command.shape != (3,):
+        raise ValueError(f"controller: expected a command (vx, vy, yaw_rate) of shape (3,), got {command.shape}")
+    return command
 
-    command (2,): desired (vx, vy) in the heading frame, m/s.
+
+def _step_turn(cfg: ControllerConfig, q: jax.Array, stance: jax.Array, heading_d: jax.Array, yaw: jax.Array,
+               yaw_rate: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A new step's turn delta () and its start posture (10,): the measured q less the turn offsets at tau = 0 on
+    the hip yaws (module docstring)."""
+    delta = regulators.turn_delta(heading_d, yaw, yaw_rate, cfg.step_time_s, cfg.heading_gain, cfg.turn_max_rad)
+    start_stance, start_swing, _, _ = regulators.turn_offsets(delta, 0.0)
+    q = q.at[symmetry.leg_motor_index(stance, symmetry.HIP_YAW)].add(-start_stance)
+    return delta, q.at[symmetry.leg_motor_index(1 - stance, symmetry.HIP_YAW)].add(-start_swing)
+
+
+def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> ControllerState:
+    """The controller at the start of an episode: right stance, a step beginning at robot.time_s, the commanded
+    heading 0 (the episode's start faces world +x).
+
+    command (3,): desired (vx, vy) in the heading frame, m/s, and yaw rate, rad/s.
     """
     q, _ = _motor(robot)
-    _, _, v = _orientation(robot)
-    command = jnp.asarray(command, v.dtype)
+    rpy, _, v = _orientation(robot)
+    command = _command(command, v.dtype)
     zeros2 = jnp.zeros((2,), v.dtype)
+    heading_d = jnp.zeros((), v.dtype)
+    delta, q = _step_turn(cfg, q, jnp.asarray(symmetry.RIGHT, jnp.int32), heading_d, rpy[2], command[2])
     return ControllerState(
         stance=jnp.asarray(symmetry.RIGHT, jnp.int32),
         step_start_time_s=jnp.asarray(robot.time_s, v.dtype),
@@ -120,12 +156,14 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
         error_sum=zeros2,
         num_samples=jnp.asarray(0.0, v.dtype),
         avg_velocity=v,
-        avg_error=v - command,
+        avg_error=v - command[:2],
         avg_velocity_prev=v,
         mid_velocity=v,
         mid_velocity_prev=v,
         mid_captured=jnp.asarray(False),
         foot_offset=zeros2,
+        heading_d=heading_d,
+        turn_delta=delta,
         params=decode(jnp.full((NUM_OUTPUTS,), 0.5, v.dtype), cfg),
     )
 
@@ -133,10 +171,15 @@ def init_state(cfg: ControllerConfig, robot: RobotState, command: jax.Array) -> 
 def observation(cfg: PolicyConfig, state: ControllerState, robot: RobotState, command: jax.Array,
                 input_noise: jax.Array | None = None) -> jax.Array:
     """The policy's 12 inputs (policy.INPUT_NAMES order), normalised to [-0.5, 0.5] by cfg's ranges;
-    mirrored in left stance with `cfg.mirror_observation`. input_noise: (12,) added to the raw inputs (physical
+    mirrored in left stance with `cfg.mirror_observation`. command (3,) (vx, vy, yaw_rate); the yaw input is the
+    heading error wrap(yaw - state.heading_d), the yaw-rate input the yaw rate less the commanded one (the
+    mirror flips both, as it flips the commanded yaw rate). input_noise: (12,) added to the raw inputs (physical
     units) before the mirror, as a sensor's error (`task.noise`); None: none."""
     rpy, rates, _ = _orientation(robot)
-    raw = jnp.concatenate([jnp.asarray(command, rpy.dtype), state.avg_velocity, state.avg_error, rpy, rates])
+    command = _command(command, rpy.dtype)
+    yaw_error = frames.wrap_angle(rpy[2] - state.heading_d.astype(rpy.dtype))
+    raw = jnp.concatenate([command[:2], state.avg_velocity, state.avg_error, rpy[:2], yaw_error[None], rates[:2],
+                           (rates[2] - command[2])[None]])
     if input_noise is not None:
         raw = raw + jnp.asarray(input_noise, raw.dtype)
     if cfg.mirror_observation:  # left stance: what the mirrored robot, in right stance, would measure
@@ -187,16 +230,19 @@ def _next_mirror_posture(cfg: ControllerConfig, state: ControllerState, q: jax.A
     return end.at[_HIP_ROLLS].set(jnp.stack([lean + width, lean - width]))
 
 
-def _swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState) -> ControllerState:
-    """The state right after the legs swap roles at robot.time_s."""
+def swap(cfg: ControllerConfig, state: ControllerState, robot: RobotState, yaw: jax.Array,
+          yaw_rate: jax.Array) -> ControllerState:
+    """The state right after the legs swap roles at robot.time_s (pelvis yaw, rad; commanded yaw rate, rad/s)."""
     q, _ = _motor(robot)
     n = jnp.maximum(state.num_samples, 1.0)
     has_samples = state.num_samples > 0
+    delta, q = _step_turn(cfg, q, 1 - state.stance, state.heading_d, yaw, yaw_rate)
     return state.replace(
         stance=1 - state.stance,
         step_start_time_s=jnp.asarray(robot.time_s, state.step_start_time_s.dtype),
         step_start_q=q,
         step_mirror_q=_next_mirror_posture(cfg, state, q),
+        turn_delta=delta.astype(state.turn_delta.dtype),
         step_count=state.step_count + 1,
         velocity_sum=jnp.zeros_like(state.velocity_sum),
         error_sum=jnp.zeros_like(state.error_sum),
@@ -239,7 +285,8 @@ def capture_mid_step(cfg: ControllerConfig, state: ControllerState, tau: jax.Arr
 def joint_targets(cfg: ControllerConfig, state: ControllerState, robot: RobotState, q: jax.Array, rpy: jax.Array,
                   rates: jax.Array, tau: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Eqs. (2, 4, 5, 8): (q_des, dq_des) (10,): the Bezier curves on the legs of this stance, the swing ankle
-    level, the stance ankle held (its target is ignored: kp = kd = 0), the foot-placement offsets ramped in."""
+    level, the stance ankle held (its target is ignored: kp = kd = 0), the foot-placement offsets ramped in, the
+    turn offsets on the hip yaws (module docstring)."""
     t_step = cfg.step_time_s
     stance, swing = state.stance, 1 - state.stance
     alpha = bezier_coefficients(state)
@@ -258,6 +305,10 @@ def joint_targets(cfg: ControllerConfig, state: ControllerState, robot: RobotSta
     placement_joints = _placement_joints(swing)
     q_des = q_des.at[placement_joints].add(weight * state.foot_offset)
     dq_des = dq_des.at[placement_joints].add(dweight_dtau / t_step * state.foot_offset)
+    yaw_joints = jnp.stack([symmetry.leg_motor_index(stance, symmetry.HIP_YAW), symmetry.leg_motor_index(swing, symmetry.HIP_YAW)])
+    turn_stance, turn_swing, dturn_stance, dturn_swing = regulators.turn_offsets(state.turn_delta, tau)
+    q_des = q_des.at[yaw_joints].add(jnp.stack([turn_stance, turn_swing]).astype(q_des.dtype))
+    dq_des = dq_des.at[yaw_joints].add((jnp.stack([dturn_stance, dturn_swing]) / t_step).astype(dq_des.dtype))
     return q_des, dq_des
 
 
@@ -289,21 +340,24 @@ def tick(
     """Advances the controller to robot.time_s and returns the PD targets until the next tick.
 
     cfg and policy are static (close over them when jitting); theta (num_params,) the policy's flat
-    parameters; command (2,) desired (vx, vy) in the heading frame, m/s; dt the tick period, s; input_noise
+    parameters; command (3,) desired (vx, vy) in the heading frame, m/s, and yaw rate, rad/s; dt the tick period, s; input_noise
     (12,) or None: the policy inputs' observation noise (`observation`); the regulators read the true state.
     """
     q, dq = _motor(robot)
     rpy, rates, velocity = _orientation(robot)
-    command = jnp.asarray(command, velocity.dtype)
+    command = _command(command, velocity.dtype)
+    v_des, yaw_rate = command[:2], command[2]
 
+    # 0. The commanded heading.
+    state = state.replace(heading_d=state.heading_d + yaw_rate * dt)
     # 1. Swap legs when the step is over.
-    swap = swap_due(cfg, state, robot, dt)
-    swapped = _swap(cfg, state, robot)
-    state = jax.tree.map(lambda a, b: jnp.where(swap, a, b), swapped, state)
+    due = swap_due(cfg, state, robot, dt)
+    swapped = swap(cfg, state, robot, rpy[2], yaw_rate)
+    state = jax.tree.map(lambda a, b: jnp.where(due, a, b), swapped, state)
     tau = phase(cfg, state, robot.time_s)
     state = state.replace(
         velocity_sum=state.velocity_sum + velocity,
-        error_sum=state.error_sum + (velocity - command),
+        error_sum=state.error_sum + (velocity - v_des),
         num_samples=state.num_samples + 1.0,
     )
     # 2. The policy, every tick.
@@ -311,7 +365,7 @@ def tick(
     params = decode(outputs, cfg)
     state = state.replace(params=params)
     # 3. Mid-step velocity v[k] and the foot-placement offsets, Eqs. (4, 5).
-    state = capture_mid_step(cfg, state, tau, params.kfp, command)
+    state = capture_mid_step(cfg, state, tau, params.kfp, v_des)
     # 4. Targets: Bezier virtual constraints (Eq. 2) in role coordinates, the ankles, foot placement, torso.
     q_des, dq_des = joint_targets(cfg, state, robot, q, rpy, rates, tau)
     kp, kd, tau_ff = gains(cfg, state.stance, params, q, rpy, rates)

@@ -8,6 +8,13 @@ import jax.numpy as jnp
 MIN_COS_PITCH = 0.05  # rpy_rates keeps cos(pitch) at least this
 
 
+def wrap_angle(angle: jax.Array) -> jax.Array:
+    """An angle (any shape), rad, wrapped to (-pi, pi]: angle - 2 pi round(angle / 2 pi), -pi moved to pi.
+    Exact (the angle itself) inside (-pi, pi)."""
+    wrapped = angle - 2.0 * jnp.pi * jnp.round(angle / (2.0 * jnp.pi))
+    return jnp.where(wrapped <= -jnp.pi, wrapped + 2.0 * jnp.pi, wrapped)
+
+
 def quat_to_rpy(quat: jax.Array) -> jax.Array:
     """Unit quaternion (w, x, y, z) -> ZYX Euler angles (roll phi, pitch theta, yaw psi), rad (3,).
 

@@ -1,6 +1,6 @@
 """The controller's feedback regulations (paper Section II-B): foot placement (Eqs. 4, 5), torso
-(Eqs. 6, 7) and ankle (Eq. 8). Pure functions of arrays; signs follow Cassie's joint axes (all checked
-against MuJoCo in tests/test_controller.py).
+(Eqs. 6, 7) and ankle (Eq. 8); beyond the paper, turning (`turn_delta`, `turn_offsets`). Pure functions of
+arrays; signs follow Cassie's joint axes (all checked against MuJoCo in tests/test_controller.py).
 
 Axes at the zero pose, in the pelvis frame: hip roll +x, hip yaw +z on both legs; hip pitch, knee,
 shin, tarsus and foot along -y on both legs. Pelvis roll and pitch are ZYX Euler angles: positive roll
@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from hzd_mjx.hzd import frames
 
 # A hip joint torque u acts on the thigh along the joint axis and on the pelvis with the opposite
 # sign. With the stance foot on the ground the pelvis turns: a positive hip roll torque (axis +x)
@@ -47,6 +49,30 @@ def placement_ramp(tau: jax.Array, width: float) -> tuple[jax.Array, jax.Array]:
     """
     s = jnp.clip((tau - 0.5) / width, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s) / width
+
+
+def turn_delta(heading_d: jax.Array, yaw: jax.Array, yaw_rate: jax.Array, step_time_s: float, heading_gain: float,
+               turn_max_rad: float) -> jax.Array:
+    """The step's turn, rad (): clip(yaw_rate T + heading_gain wrap(heading_d + yaw_rate T - yaw), +-turn_max_rad)
+    with T = step_time_s: the commanded yaw over the step plus a fraction of the heading error expected at its end.
+
+    heading_d () the commanded heading now, rad; yaw () the pelvis yaw now, rad; yaw_rate () the commanded yaw
+    rate, rad/s (+ counter-clockwise seen from above).
+    """
+    turn = yaw_rate * step_time_s
+    error = frames.wrap_angle(heading_d + turn - yaw)
+    return jnp.clip(turn + heading_gain * error, -turn_max_rad, turn_max_rad)
+
+
+def turn_offsets(delta: jax.Array, tau: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The hip-yaw offsets that turn the pelvis by delta over a step, joint coordinates (both hip yaw axes +z):
+    (stance o_st = delta (1/2 - tau), swing o_sw = delta (tau - 1/2), d o_st / d tau, d o_sw / d tau), rad.
+
+    The planted stance hip yaw falls by delta over the step, which yaws the pelvis by +delta about the stance
+    foot; the swing foot lands turned. At a swap the new stance leg starts at +delta/2, where the old swing
+    leg ended, so a constant turn is continuous from step to step.
+    """
+    return delta * (0.5 - tau), delta * (tau - 0.5), -delta, delta
 
 
 def torso_torques(kt: jax.Array, rpy: jax.Array, rpy_rate: jax.Array) -> jax.Array:

@@ -44,20 +44,34 @@ def orientation(robot, w):
     frames.heading_velocity(robot.pelvis_linvel, rpy[2], w[W.velocity])
 
 
+@numba.njit(cache=True, inline="always")
+def step_turn(cfg, q, stance, heading_d, yaw, yaw_rate, out):
+    """A new step's turn (`regulators.turn_delta`), returned, and its start posture into out (10,): q less the
+    turn offsets at tau = 0 on the hip yaws of this stance."""
+    delta = regulators.turn_delta(heading_d, yaw, yaw_rate, cfg.step_time_s, cfg.heading_gain, cfg.turn_max_rad)
+    start_stance, start_swing, _, _ = regulators.turn_offsets(delta, 0.0)
+    out[:] = q
+    out[symmetry.leg_motor_index(stance, sym.HIP_YAW)] -= start_stance
+    out[symmetry.leg_motor_index(1 - stance, sym.HIP_YAW)] -= start_swing
+    return delta
+
+
 @numba.njit(cache=True)
-def init_state(row, ist, robot, command, w):
+def init_state(cfg, row, ist, robot, command, w):
     """`hzd.controller.init_state` into the rows (`state.FLOAT`, `state.INT`; the rollout totals zeroed, alive):
-    right stance, a step beginning at robot.time_s (float32 clock), the step means at the robot's velocity.
-    command (2,) m/s."""
+    right stance, a step beginning at robot.time_s (float32 clock), the step means at the robot's velocity, the
+    commanded heading 0 and the first step's turn. command (3,): (vx, vy) m/s, yaw rate rad/s."""
     q = w[W.q]
     motor_joints(robot.joint_q, robot.joint_dq, q, w[W.dq])
     orientation(robot, w)
     velocity = w[W.velocity]
     row[:] = 0.0
     ist[:] = 0
+    start_q = w[W.start_q]
+    row[F.turn_delta] = step_turn(cfg, q, sym.RIGHT, 0.0, w[W.rpy][2], command[2], start_q)
     row[F.step_start_time_s] = np.float32(robot.time_s)
-    row[F_COLUMNS.step_start_q] = q
-    row[F_COLUMNS.step_mirror_q] = q
+    row[F_COLUMNS.step_start_q] = start_q
+    row[F_COLUMNS.step_mirror_q] = start_q
     for k in range(_PAIR):
         for at in (F.avg_velocity, F.avg_velocity_prev, F.mid_velocity, F.mid_velocity_prev):
             row[at + k] = velocity[k]
@@ -106,12 +120,14 @@ def next_mirror_posture(cfg, row, captured, swing, q):
 
 
 @numba.njit(cache=True, inline="always")
-def swap(cfg, row, ist, q, t):
-    """The legs swap roles at t: a new step starts at posture q; the last step's means are taken."""
+def swap(cfg, row, ist, q, t, yaw, yaw_rate, start_q):
+    """The legs swap roles at t: a new step starts at posture q (its turn fixed from the pelvis yaw, rad, and the
+    commanded yaw rate, rad/s; start_q (10,) scratch for its start posture); the last step's means are taken."""
     num_samples = row[F.num_samples]
     n = max(num_samples, 1.0)
-    next_mirror_posture(cfg, row, ist[I.mid_captured] != 0, 1 - ist[I.stance], q)
-    row[F_COLUMNS.step_start_q] = q
+    row[F.turn_delta] = step_turn(cfg, q, 1 - ist[I.stance], row[F.heading_d], yaw, yaw_rate, start_q)
+    next_mirror_posture(cfg, row, ist[I.mid_captured] != 0, 1 - ist[I.stance], start_q)
+    row[F_COLUMNS.step_start_q] = start_q
     for k in range(_PAIR):
         row[F.avg_velocity_prev + k] = row[F.avg_velocity + k]
         if num_samples > 0:
@@ -139,11 +155,12 @@ def accumulate(row, velocity, command):
 @numba.njit(cache=True, inline="always")
 def observation(cfg, row, stance, command, rpy, rates, noise, input_low, input_span, out):
     """The policy's 12 inputs (`hzd.policy.INPUT_NAMES`) into out, normalised by `hzd.policy.input_ranges`
-    (input_low, input_span = high - low); noise (12,) added to the raw inputs before the mirror in left stance
-    (`mirror_observation`)."""
+    (input_low, input_span = high - low); the yaw input the heading error, the yaw-rate input the yaw rate less
+    the command's (3,); noise (12,) added to the raw inputs before the mirror in left stance (`mirror_observation`)."""
     out[0], out[1], out[2], out[3] = command[0], command[1], row[F.avg_velocity], row[F.avg_velocity + 1]
-    out[4], out[5], out[6], out[7], out[8] = row[F.avg_error], row[F.avg_error + 1], rpy[0], rpy[1], rpy[2]
-    out[9], out[10], out[11] = rates[0], rates[1], rates[2]
+    out[4], out[5], out[6], out[7] = row[F.avg_error], row[F.avg_error + 1], rpy[0], rpy[1]
+    out[8] = frames.wrap_angle(rpy[2] - row[F.heading_d])
+    out[9], out[10], out[11] = rates[0], rates[1], rates[2] - command[2]
     for k in range(out.shape[0]):
         out[k] += noise[k]
     if cfg.mirror_observation and stance == sym.LEFT:
@@ -190,7 +207,8 @@ def bezier_coefficients(row, stance, alpha_free, w):
 @numba.njit(cache=True, inline="always")
 def joint_targets(cfg, row, joint_q, joint_dq, stance, tau, alpha, w):
     """Eqs. (2, 4, 5, 8): the targets q_des and dq_des (10,) in w: the Bezier curves on the legs of this
-    stance, the swing ankle level, the stance ankle held, the foot-placement offsets ramped in."""
+    stance, the swing ankle level, the stance ankle held, the foot-placement offsets ramped in, the turn offsets
+    on the hip yaws."""
     swing, t_step = 1 - stance, cfg.step_time_s
     q_des, dq_des, role_q, role_dq = w[W.q_des], w[W.dq_des], w[W.role_q], w[W.role_dq]
     bezier.powers(tau, w[W.tau_powers], w[W.rest_powers])
@@ -209,6 +227,12 @@ def joint_targets(cfg, row, joint_q, joint_dq, stance, tau, alpha, w):
     q_des[roll_joint] += weight * row[F.foot_offset + 1]
     dq_des[pitch_joint] += dweight / t_step * row[F.foot_offset]
     dq_des[roll_joint] += dweight / t_step * row[F.foot_offset + 1]
+    stance_yaw, swing_yaw = symmetry.leg_motor_index(stance, sym.HIP_YAW), symmetry.leg_motor_index(swing, sym.HIP_YAW)
+    turn_stance, turn_swing, dturn_stance, dturn_swing = regulators.turn_offsets(row[F.turn_delta], tau)
+    q_des[stance_yaw] += turn_stance
+    q_des[swing_yaw] += turn_swing
+    dq_des[stance_yaw] += dturn_stance / t_step
+    dq_des[swing_yaw] += dturn_swing / t_step
 
 
 @numba.njit(cache=True, inline="always")
@@ -237,8 +261,9 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
     joint_q, joint_dq, foot_pos = robot.joint_q, robot.joint_dq, robot.foot_pos
     q, command, inputs, outputs = w[W.q], w[W.command], w[W.inputs], w[W.outputs]
     motor_joints(joint_q, joint_dq, q, w[W.dq])
+    row[F.heading_d] += command[2] * cfg.control_dt_s
     if swap_due(cfg, row, ist[I.stance], foot_pos, t):
-        swap(cfg, row, ist, q, t)
+        swap(cfg, row, ist, q, t, w[W.rpy][2], command[2], w[W.start_q])
     stance = ist[I.stance]
     tau = phase(cfg, row, t)
     accumulate(row, w[W.velocity], command)
@@ -253,10 +278,11 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
 
 @numba.njit(cache=True)
 def tick_robot(cfg, tables, theta, row, ist, robot_row, time_s, command, w):
-    """`hzd.controller.tick` for a robot given as a row (`state.ROBOT`) at time_s (s) and a command (2,), m/s:
+    """`hzd.controller.tick` for a robot given as a row (`state.ROBOT`) at time_s (s) and a command (3,) (vx, vy
+    m/s, yaw rate rad/s):
     `orientation`, then `tick`, without observation noise. The PD targets go into w (the export's entry point)."""
     robot = observation_lib.robot_of_row(time_s, robot_row)
     orientation(robot, w)
     w[W.noise] = 0.0
-    w[W.command][0], w[W.command][1] = command[0], command[1]
+    w[W.command][0], w[W.command][1], w[W.command][2] = command[0], command[1], command[2]
     tick(cfg, tables, theta, row, ist, robot, time_s, w)

@@ -221,7 +221,7 @@ def tick_one(tick, expected_time, sim_time, spec, theta, row, ist, schedules, si
     robot = observation.robot_state(cfg, tables, t, qpos, qvel, sim.site_xpos, sim.subtree_com, w)
     rpy, velocity, command, torque = w[W.rpy], w[W.velocity], w[W.command], w[W.torque]
     controller.orientation(robot, w)
-    command[0], command[1] = episode.command_at(schedules, t)
+    command[0], command[1], command[2] = episode.command_at(schedules, t)
     alive = not termination.terminated(cfg, rpy, robot.pelvis_pos, robot.foot_pos)
     input_noise = w[W.noise]
     if schedules.obs_noise_scale != 0.0:
@@ -237,7 +237,7 @@ def tick_one(tick, expected_time, sim_time, spec, theta, row, ist, schedules, si
     for j in range(_XYZ):
         push[j] = force[j] if alive else 0.0
     terms = w[W.terms]  # computed for every robot that was alive, counted for those still alive
-    reward.reward_terms(cfg, robot, rpy, velocity, command, torque, row[F_COLUMNS.avg_error], terms)
+    reward.reward_terms(cfg, robot, rpy, velocity, command, torque, row[F_COLUMNS.avg_error], row[F.heading_d], terms)
     value = reward.total(cfg, weights, terms)
     if alive:
         for k in range(terms.shape[0]):

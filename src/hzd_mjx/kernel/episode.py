@@ -12,7 +12,7 @@ class Schedules(NamedTuple):
     """An `Episode`'s schedules as float64 arrays: one rollout's (below), or a batch's with a leading (N,)."""
 
     command_t_s: np.ndarray  # (S,) start of each command segment, s
-    command: np.ndarray  # (S, 2) desired heading-frame (vx, vy), m/s
+    command: np.ndarray  # (S, 3) desired heading-frame (vx, vy), m/s, and yaw rate, rad/s
     push_t_s: np.ndarray  # (K,) start of each push, s
     push_duration_s: np.ndarray  # (K,) s
     push_force_N: np.ndarray  # (K, 3) world-frame force on the pelvis, N
@@ -47,9 +47,9 @@ def command_segment(command_t_s, t):
 
 @numba.njit(cache=True, inline="always")
 def command_at(episode, t):
-    """`episode.command_at`: the command (vx, vy) in force at t."""
+    """`episode.command_at`: the command (vx, vy, yaw_rate) in force at t."""
     segment = command_segment(episode.command_t_s, t)
-    return episode.command[segment, 0], episode.command[segment, 1]
+    return episode.command[segment, 0], episode.command[segment, 1], episode.command[segment, 2]
 
 
 @numba.njit(cache=True, inline="always")

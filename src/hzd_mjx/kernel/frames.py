@@ -6,9 +6,17 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from hzd_mjx.hzd.frames import MIN_COS_PITCH
 from hzd_mjx.kernel.util import clip
+
+
+@numba.njit(cache=True, inline="always")
+def wrap_angle(angle):
+    """`hzd.frames.wrap_angle`: angle, rad, wrapped to (-pi, pi] (exact inside (-pi, pi))."""
+    wrapped = angle - 2.0 * math.pi * np.rint(angle / (2.0 * math.pi))
+    return wrapped + 2.0 * math.pi if wrapped <= -math.pi else wrapped
 
 
 @numba.njit(cache=True, inline="always")

@@ -1,5 +1,5 @@
 """`hzd/regulators.py` compiled: foot placement (Eqs. 4, 5), torso (Eqs. 6, 7) and ankle (Eq. 8) regulation,
-with the signs defined there. Scalars in, scalars out."""
+and turning, with the signs defined there. Scalars in, scalars out."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 
 from hzd_mjx.hzd.regulators import PLACEMENT_PITCH_SIGN, PLACEMENT_ROLL_SIGN, TORSO_PITCH_SIGN, TORSO_ROLL_SIGN
 from hzd_mjx.hzd.symmetry import LEG_JOINTS, PITCH_CHAIN
+from hzd_mjx.kernel import frames
 from hzd_mjx.kernel.util import clip
 
 _CHAIN = np.array(PITCH_CHAIN, np.int64)
@@ -32,6 +33,22 @@ def placement_ramp(tau, width):
     """(weight, d weight / d tau) of the foot-placement offsets: a smoothstep from tau = 0.5 to 0.5 + width."""
     s = clip((tau - 0.5) / width, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s) / width
+
+
+@numba.njit(cache=True, inline="always")
+def turn_delta(heading_d, yaw, yaw_rate, step_time_s, heading_gain, turn_max_rad):
+    """`hzd.regulators.turn_delta`: the step's turn, rad: clip(yaw_rate T + heading_gain wrap(heading_d + yaw_rate T
+    - yaw), +-turn_max_rad), T = step_time_s."""
+    turn = yaw_rate * step_time_s
+    error = frames.wrap_angle(heading_d + turn - yaw)
+    return clip(turn + heading_gain * error, -turn_max_rad, turn_max_rad)
+
+
+@numba.njit(cache=True, inline="always")
+def turn_offsets(delta, tau):
+    """`hzd.regulators.turn_offsets`: the hip-yaw offsets (stance, swing, d stance / d tau, d swing / d tau), rad,
+    joint coordinates."""
+    return delta * (0.5 - tau), delta * (tau - 0.5), -delta, delta
 
 
 @numba.njit(cache=True, inline="always")

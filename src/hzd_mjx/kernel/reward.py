@@ -3,7 +3,8 @@ exp(-scale * error^2) in [0, 1], in `core.TASK_TERMS` order. cfg: the kernel's s
 RewardConfig's scales and targets).
 
 The terms take what the tick has already computed: rpy (3,) and the heading-frame velocity (2,) of the
-pelvis (`kernel.frames`), the command (2,), the PD torque (10,); robot: `observation.Robot`.
+pelvis (`kernel.frames`), the command (3,) (vx, vy m/s, yaw rate rad/s), the PD torque (10,), the commanded
+heading, rad; robot: `observation.Robot`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import math
 import numba
 
 from hzd_mjx.hzd.symmetry import NUM_MOTORS
+from hzd_mjx.kernel import frames
 
 _NUM_MOTORS = float(NUM_MOTORS)
 
@@ -54,13 +56,17 @@ def centre_of_mass(cfg, foot_pos, com_pos):
 
 
 @numba.njit(cache=True, inline="always")
-def orientation(cfg, rpy):
-    return _kernel(cfg.orientation_scale, rpy[0] * rpy[0] + rpy[1] * rpy[1] + rpy[2] * rpy[2])
+def orientation(cfg, rpy, heading_d):
+    """Roll and pitch, and the heading error wrap(yaw - heading_d) (heading_d the commanded heading, rad)."""
+    yaw_error = frames.wrap_angle(rpy[2] - heading_d)
+    return _kernel(cfg.orientation_scale, rpy[0] * rpy[0] + rpy[1] * rpy[1] + yaw_error * yaw_error)
 
 
 @numba.njit(cache=True, inline="always")
-def angular_velocity(cfg, angvel):
-    return _kernel(cfg.angvel_scale, angvel[0] * angvel[0] + angvel[1] * angvel[1] + angvel[2] * angvel[2])
+def angular_velocity(cfg, angvel, yaw_rate):
+    """The body-frame angular velocity, its z component against the commanded yaw rate (rad/s)."""
+    wz = angvel[2] - yaw_rate
+    return _kernel(cfg.angvel_scale, angvel[0] * angvel[0] + angvel[1] * angvel[1] + wz * wz)
 
 
 @numba.njit(cache=True, inline="always")
@@ -79,16 +85,16 @@ def step_terms(cfg, step_error):
 
 
 @numba.njit(cache=True, inline="always")
-def reward_terms(cfg, robot, rpy, velocity, command, torque, step_error, out):
-    """All 10 terms into out (10,)."""
+def reward_terms(cfg, robot, rpy, velocity, command, torque, step_error, heading_d, out):
+    """All 10 terms into out (10,); heading_d the commanded heading, rad."""
     pelvis_pos, angvel, foot_pos, com_pos = robot.pelvis_pos, robot.pelvis_angvel, robot.foot_pos, robot.com_pos
     out[0] = vx_tracking(cfg, velocity, command)
     out[1] = vy_tracking(cfg, velocity, command)
     out[2] = pelvis_height(cfg, pelvis_pos)
     out[3] = torque_effort(cfg, torque)
     out[4] = centre_of_mass(cfg, foot_pos, com_pos)
-    out[5] = orientation(cfg, rpy)
-    out[6] = angular_velocity(cfg, angvel)
+    out[5] = orientation(cfg, rpy, heading_d)
+    out[6] = angular_velocity(cfg, angvel, command[2])
     out[7] = foot_distance(cfg, foot_pos, rpy)
     out[8], out[9] = step_terms(cfg, step_error)
 

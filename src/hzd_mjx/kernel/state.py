@@ -44,7 +44,7 @@ class Fields:
 
 FLOAT = Fields("Float", (
     ("step_start_time_s", 1),  # s, t^- of Eq. (3), on the float32 tick clock
-    ("step_start_q", symmetry.NUM_MOTORS),  # rad, motor joints at the step's start (alpha[0], Eq. 12)
+    ("step_start_q", symmetry.NUM_MOTORS),  # rad, motor joints at the step's start less the turn offsets (alpha[0], Eq. 12)
     ("step_mirror_q", symmetry.NUM_MOTORS),  # rad, the posture whose role swap ends the step (alpha[5])
     ("velocity_sum", _PAIR),  # m/s, heading-frame (vx, vy) summed over this step's ticks
     ("error_sum", _PAIR),  # m/s, (v - command) summed likewise
@@ -55,6 +55,8 @@ FLOAT = Fields("Float", (
     ("mid_velocity", _PAIR),  # m/s, v[k] of Eqs. (4, 5)
     ("mid_velocity_prev", _PAIR),  # m/s, v[k-1]
     ("foot_offset", _PAIR),  # rad, [swing hip pitch, swing hip roll], Eqs. (4, 5)
+    ("heading_d", 1),  # rad, the commanded heading (the yaw rate's integral, unwrapped)
+    ("turn_delta", 1),  # rad, this step's turn, fixed at the swap
     ("total", 1),  # the rollout's summed reward
     ("terms", len(RewardConfig.TERMS + RewardConfig.STEP_TERMS)),  # its summed terms, core.TASK_TERMS order
 ))
@@ -71,9 +73,10 @@ SCRATCH = Fields("Scratch", (
     ("joint_q", 2 * len(symmetry.LEG_JOINTS)), ("joint_dq", 2 * len(symmetry.LEG_JOINTS)),
     ("foot_pos", 2 * _XYZ), ("com_pos", _XYZ),  # m, world frame: left then right foot (x, y, z); (x, y, z)
     # frames and the command.
-    ("rpy", _XYZ), ("rates", _XYZ), ("velocity", _PAIR), ("command", _PAIR),
+    ("rpy", _XYZ), ("rates", _XYZ), ("velocity", _PAIR), ("command", _XYZ),  # command: vx, vy m/s, yaw rate rad/s
     # controller: motor joints, the step's Bezier coefficients, the policy, the targets.
     ("q", symmetry.NUM_MOTORS), ("dq", symmetry.NUM_MOTORS),
+    ("start_q", symmetry.NUM_MOTORS),  # a new step's start posture: q less the turn offsets at tau = 0
     ("start_role", symmetry.NUM_ROLE), ("mirror_role", symmetry.NUM_ROLE), ("end_role", symmetry.NUM_ROLE),
     ("alpha", symmetry.NUM_ROLE * bezier.NUM_COEFFS),  # (8, 6) row-major: role r's coefficient k at 6 r + k
     ("noise", policy.NUM_INPUTS),  # the raw inputs' observation noise (`kernel.noise`), zeros without
@@ -98,7 +101,7 @@ RECORD = Fields("Record", (
     ("stance", 1),  # symmetry.LEFT or RIGHT, after the tick's swap
     ("step_start_time_s", 1),  # s, float32 clock
     ("force", _XYZ),  # N, the pelvis push applied
-    ("command", _PAIR),  # m/s
+    ("command", _XYZ),  # (vx, vy) m/s, yaw rate rad/s
 ))
 
 F, F_COLUMNS = FLOAT.at, FLOAT.columns

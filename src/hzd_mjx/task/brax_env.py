@@ -19,7 +19,7 @@ Usage:
     make_policy, params, metrics = ppo.train(env, num_timesteps=10_000_000, num_envs=2048, batch_size=1024,
                                              num_minibatches=32, unroll_length=20,
                                              episode_length=env.episode_length, normalize_observations=True)
-    policy = make_policy(params, deterministic=True)  # policy(obs (41,), key) -> (action (10,), extras)
+    policy = make_policy(params, deterministic=True)  # policy(obs (42,), key) -> (action (10,), extras)
 
 Conventions, where a brax env has to choose:
 - Reward and termination are judged at the state the step arrives in; the torque term uses the torques the
@@ -55,7 +55,7 @@ from hzd_mjx.types import RobotState
 
 ENV_NAME = "hzd_cassie_walk"
 
-# The observation's blocks, in order, with their sizes (41 in all).
+# The observation's blocks, in order, with their sizes (42 in all).
 OBSERVATION_BLOCKS = (
     ("pelvis_height_m", 1),
     ("pelvis_quat", 4),  # w, x, y, z
@@ -63,7 +63,7 @@ OBSERVATION_BLOCKS = (
     ("pelvis_angvel_local_radps", 3),
     ("joint_q_rad", len(names.JOINTS)),
     ("joint_dq_radps", len(names.JOINTS)),
-    ("command_mps", 2),  # desired (vx, vy), heading frame
+    ("command", 3),  # desired (vx, vy) in the heading frame, m/s, and yaw rate, rad/s
 )
 OBSERVATION_SIZE = sum(size for _, size in OBSERVATION_BLOCKS)
 ACTION_SIZE = len(names.ACTUATORS)
@@ -96,7 +96,7 @@ def action_to_torque(action: jax.Array, torque_limit: jax.Array) -> jax.Array:
 class CassieWalkEnv(brax_base.Env):
     """The walking task for ONE robot as a brax Env (MJX physics); batch it with brax's wrappers.
 
-    reset(key) -> State with pipeline_state an mjx.Data, obs (41,), reward 0, done 0, metrics
+    reset(key) -> State with pipeline_state an mjx.Data, obs (42,), reward 0, done 0, metrics
     METRIC_NAMES -> (), info {'episode': Episode}; its mjx.Data has the positions (kinematics, COM) computed.
     step(state, action (10,)) -> State one control tick later.
     """
@@ -201,7 +201,8 @@ class CassieWalkEnv(brax_base.Env):
         robot = self._robot(data)
         command = episode_lib.command_at(episode, robot.time_s)
         alive = finite & ~termination.terminated(cfg.env, robot)
-        terms = jnp.where(alive, reward_lib.reward_terms(cfg.reward, robot, command, torque), 0.0)
+        heading_d = episode_lib.commanded_heading(episode, robot.time_s)
+        terms = jnp.where(alive, reward_lib.reward_terms(cfg.reward, robot, command, torque, heading_d), 0.0)
         reward = jnp.where(alive, jnp.dot(jnp.asarray(self._weights), terms) + cfg.reward.alive_bonus, 0.0)
 
         metrics = {f"reward_{name}": terms[i] for i, name in enumerate(RewardConfig.TERMS)}

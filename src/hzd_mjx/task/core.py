@@ -115,7 +115,7 @@ class Task:
                                                   command, cfg.env.control_dt_s, self.input_noise(episode, robot))
         motor = jnp.asarray(names.MOTOR_IN_JOINTS)
         torque = pd_torque(targets, robot.joint_q[motor], robot.joint_dq[motor], self.torque_limit)
-        terms = jnp.concatenate([reward_lib.reward_terms(cfg.reward, robot, command, torque),
+        terms = jnp.concatenate([reward_lib.reward_terms(cfg.reward, robot, command, torque, controller.heading_d),
                                  reward_lib.step_terms(cfg.reward, controller.avg_error)])
         reward = jnp.dot(reward_lib.weight_vector(cfg.reward, TASK_TERMS), terms) + cfg.reward.alive_bonus
 

@@ -28,7 +28,7 @@ class Episode:
     joint_noise_rad: jax.Array  # (8,) added to hip roll/yaw/pitch and knee (names.MOTOR_JOINTS minus feet)
     height_noise_m: jax.Array  # () added to the pelvis height
     command_t_s: jax.Array  # (S,) start time of each command segment; the first is 0
-    command: jax.Array  # (S, 2) desired (vx, vy) in the heading frame, m/s
+    command: jax.Array  # (S, 3) desired (vx, vy) in the heading frame, m/s, and yaw rate, rad/s (+ counter-clockwise)
     push_t_s: jax.Array  # (K,) start of each push
     push_duration_s: jax.Array  # (K,)
     push_force_N: jax.Array  # (K, 3) world-frame force on the pelvis
@@ -51,7 +51,9 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
     """Draws one training episode: uniform commands (or, with env.command_zero_probability /
     command_edge_probability, components at 0 or at an end of their range), changing every
     env.command_resample_s (each change moved by up to env.command_time_jitter_s), an optional random push
-    (paper: none). With those three at 0 the draws are the same as before they existed."""
+    (paper: none). With those three at 0 the draws are the same as before they existed. The yaw rate
+    (env.command_yaw_rate_range) comes from streams of its own (`COMMAND_YAW_STREAM`), so that the other draws
+    are the same whatever its range."""
     key_joint, key_height, key_vx, key_vy, key_push, key_push_t, key_push_f, key_push_dir = jax.random.split(key, 8)
     num_segments = num_command_segments(cfg)
     vx = jax.random.uniform(key_vx, (num_segments,), minval=cfg.command_vx_range[0], maxval=cfg.command_vx_range[1])
@@ -60,6 +62,7 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
         key_kind_x, key_kind_y = jax.random.split(jax.random.fold_in(key, COMMAND_KIND_STREAM))
         vx = _zero_or_edge(key_kind_x, vx, cfg.command_vx_range, cfg)
         vy = _zero_or_edge(key_kind_y, vy, cfg.command_vy_range, cfg)
+    yaw_rate = _yaw_rates(key, num_segments, cfg)
     pushed = jax.random.bernoulli(key_push, cfg.push_probability)
     magnitude = jax.random.uniform(key_push_f, minval=cfg.push_force_range_N[0], maxval=cfg.push_force_range_N[1])
     heading = jax.random.uniform(key_push_dir, minval=-jnp.pi, maxval=jnp.pi)
@@ -68,7 +71,7 @@ def sample_episode(key: jax.Array, cfg: EnvConfig) -> Episode:
         joint_noise_rad=cfg.init_joint_noise_rad * jax.random.uniform(key_joint, (NUM_NOISY_JOINTS,), minval=-1.0, maxval=1.0),
         height_noise_m=cfg.init_height_noise_m * jax.random.uniform(key_height, (), minval=-1.0, maxval=0.0),
         command_t_s=_command_times(key, num_segments, cfg),
-        command=jnp.stack([vx, vy], axis=-1),
+        command=jnp.stack([vx, vy, yaw_rate], axis=-1),
         push_t_s=jax.random.uniform(key_push_t, (1,), minval=cfg.push_time_range_s[0], maxval=cfg.push_time_range_s[1]),
         push_duration_s=jnp.full((1,), cfg.push_duration_s),
         push_force_N=force[None, :],
@@ -88,6 +91,20 @@ def _command_times(key: jax.Array, num_segments: int, cfg: EnvConfig) -> jax.Arr
                                     minval=-cfg.command_time_jitter_s, maxval=cfg.command_time_jitter_s)
         times = times + jitter.at[0].set(0.0)
     return times
+
+
+COMMAND_YAW_STREAM = 0x79617772  # fold_in data of the yaw-rate draws ("yawr"): the other draws are kept
+COMMAND_YAW_KIND_STREAM = 0x79617773  # ... and of their zero / edge draws ("yaws")
+
+
+def _yaw_rates(key: jax.Array, num_segments: int, cfg: EnvConfig) -> jax.Array:
+    """(S,) commanded yaw rates, rad/s: uniform over cfg.command_yaw_rate_range, 0 or at an end of it with
+    the zero / edge probabilities, each from a key folded from the episode's."""
+    low, high = cfg.command_yaw_rate_range
+    yaw_rate = jax.random.uniform(jax.random.fold_in(key, COMMAND_YAW_STREAM), (num_segments,), minval=low, maxval=high)
+    if cfg.command_zero_probability > 0 or cfg.command_edge_probability > 0:
+        yaw_rate = _zero_or_edge(jax.random.fold_in(key, COMMAND_YAW_KIND_STREAM), yaw_rate, (low, high), cfg)
+    return yaw_rate
 
 
 COMMAND_KIND_STREAM = 0x636D6473  # fold_in data of the zero / edge draws ("cmds"): the uniform draws are kept
@@ -131,8 +148,11 @@ def model_slot(key: jax.Array, num_models: int) -> jax.Array:
 
 
 def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
-    """An evaluation episode without noise or latency: commands (S, 3) rows [t, vx, vy]; pushes (K, 5) [t, dur, fx, fy, fz]."""
-    commands = np.asarray(commands, dtype=np.float32).reshape(-1, 3)
+    """An evaluation episode without noise or latency: commands (S, 4) rows [t, vx, vy, yaw_rate] (s, m/s, m/s,
+    rad/s); pushes (K, 5) [t, dur, fx, fy, fz]."""
+    commands = np.asarray(commands, dtype=np.float32)
+    if commands.ndim != 2 or commands.shape[1] != 4:
+        raise ValueError(f"episode: expected command rows [t, vx, vy, yaw_rate] of shape (S, 4), got {commands.shape}")
     pushes = np.asarray(pushes, dtype=np.float32).reshape(-1, 5)
     if pushes.shape[0] == 0:
         pushes = np.zeros((1, 5), dtype=np.float32)
@@ -140,7 +160,7 @@ def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
         joint_noise_rad=jnp.zeros(NUM_NOISY_JOINTS),
         height_noise_m=jnp.zeros(()),
         command_t_s=jnp.asarray(commands[:, 0]),
-        command=jnp.asarray(commands[:, 1:3]),
+        command=jnp.asarray(commands[:, 1:4]),
         push_t_s=jnp.asarray(pushes[:, 0]),
         push_duration_s=jnp.asarray(pushes[:, 1]),
         push_force_N=jnp.asarray(pushes[:, 2:5]),
@@ -151,9 +171,18 @@ def from_schedules(commands: np.ndarray, pushes: np.ndarray) -> Episode:
 
 
 def command_at(episode: Episode, time_s: jax.Array) -> jax.Array:
-    """(2,) the command in force at time_s (piecewise constant)."""
+    """(3,) the command (vx, vy, yaw_rate) in force at time_s (piecewise constant)."""
     index = jnp.sum(episode.command_t_s <= time_s) - 1
     return episode.command[jnp.clip(index, 0, episode.command.shape[0] - 1)]
+
+
+def commanded_heading(episode: Episode, time_s: jax.Array) -> jax.Array:
+    """() rad: the integral of the commanded yaw rate from t = 0 to time_s (the heading an episode that starts
+    facing world +x is commanded to have)."""
+    starts = episode.command_t_s
+    ends = jnp.concatenate([starts[1:], jnp.full((1,), jnp.inf, starts.dtype)])
+    overlap = jnp.clip(jnp.minimum(ends, time_s) - starts, 0.0, None)
+    return jnp.sum(overlap * episode.command[:, 2])
 
 
 def push_force_at(episode: Episode, time_s: jax.Array) -> jax.Array:

@@ -1,5 +1,9 @@
 """Eqs. (13, 14): r = w^T r with 8 named terms, each exp(-scale * error^2) in [0, 1].
 
+A command is (vx, vy, yaw_rate); with turning the orientation term scores the heading error
+wrap(yaw - heading_d) against the commanded heading heading_d, and the angular-velocity term the yaw rate
+against the command's (both as the paper's with a zero yaw rate).
+
 `TERMS` pairs each term name with its function; `RewardConfig` has a weight field of the same name
 (a test checks the one-to-one match). Every term is a pure function of one robot's state.
 `step_terms` (beyond the paper, weights 0 by default) score the controller's per-step mean velocity
@@ -17,7 +21,7 @@ from hzd_mjx.config import RewardConfig
 from hzd_mjx.hzd import frames
 from hzd_mjx.types import RobotState
 
-TermFn = Callable[[RewardConfig, RobotState, jax.Array, jax.Array], jax.Array]
+TermFn = Callable[[RewardConfig, RobotState, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 def _kernel(scale: float, squared_error: jax.Array) -> jax.Array:
@@ -29,44 +33,55 @@ def _heading(robot: RobotState) -> tuple[jax.Array, jax.Array]:
     return rpy, frames.heading_velocity(robot.pelvis_linvel, rpy[2])
 
 
-def vx_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def vx_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                heading_d: jax.Array) -> jax.Array:
     """Longitudinal velocity (heading frame) against the command."""
     _, velocity = _heading(robot)
     return _kernel(cfg.vx_scale, (velocity[0] - command[0]) ** 2)
 
 
-def vy_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def vy_tracking(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                heading_d: jax.Array) -> jax.Array:
     """Lateral velocity (heading frame) against the command."""
     _, velocity = _heading(robot)
     return _kernel(cfg.vy_scale, (velocity[1] - command[1]) ** 2)
 
 
-def pelvis_height(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def pelvis_height(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                  heading_d: jax.Array) -> jax.Array:
     return _kernel(cfg.height_scale, (robot.pelvis_pos[2] - cfg.height_target_m) ** 2)
 
 
-def torque_effort(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def torque_effort(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                  heading_d: jax.Array) -> jax.Array:
     """Energy: the mean squared joint torque (10 motors), N m."""
     return _kernel(cfg.torque_scale, jnp.mean(torque**2))
 
 
-def centre_of_mass(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def centre_of_mass(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                   heading_d: jax.Array) -> jax.Array:
     """The COM's horizontal distance from the midpoint of the feet."""
     midpoint = jnp.mean(robot.foot_pos[:, :2], axis=0)
     return _kernel(cfg.com_scale, jnp.sum((robot.com_pos[:2] - midpoint) ** 2))
 
 
-def orientation(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
-    """Upright, heading kept: roll^2 + pitch^2 + yaw^2."""
+def orientation(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                heading_d: jax.Array) -> jax.Array:
+    """Upright, heading kept: roll^2 + pitch^2 + wrap(yaw - heading_d)^2 (heading_d the commanded heading, rad)."""
     rpy, _ = _heading(robot)
-    return _kernel(cfg.orientation_scale, jnp.sum(rpy**2))
+    error = rpy.at[2].set(frames.wrap_angle(rpy[2] - jnp.asarray(heading_d, rpy.dtype)))
+    return _kernel(cfg.orientation_scale, jnp.sum(error**2))
 
 
-def angular_velocity(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
-    return _kernel(cfg.angvel_scale, jnp.sum(robot.pelvis_angvel**2))
+def angular_velocity(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                     heading_d: jax.Array) -> jax.Array:
+    """The pelvis' angular velocity (body frame), its z component against the commanded yaw rate command[2]."""
+    error = robot.pelvis_angvel.at[2].add(-command[2].astype(robot.pelvis_angvel.dtype))
+    return _kernel(cfg.angvel_scale, jnp.sum(error**2))
 
 
-def foot_distance(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
+def foot_distance(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                  heading_d: jax.Array) -> jax.Array:
     """Lateral distance between the feet (heading frame) against a hip-width target."""
     rpy, _ = _heading(robot)
     delta = robot.foot_pos[0, :2] - robot.foot_pos[1, :2]
@@ -86,9 +101,15 @@ TERMS: dict[str, TermFn] = {
 }
 
 
-def reward_terms(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array) -> jax.Array:
-    """(8,) the unweighted terms, in `RewardConfig.TERMS` order."""
-    return jnp.stack([TERMS[name](cfg, robot, command, torque) for name in RewardConfig.TERMS])
+def reward_terms(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
+                 heading_d: jax.Array | float = 0.0) -> jax.Array:
+    """(8,) the unweighted terms, in `RewardConfig.TERMS` order. command (3,): (vx, vy) m/s, yaw rate rad/s;
+    torque (10,) N m; heading_d () the commanded heading, rad (`ControllerState.heading_d`)."""
+    command = jnp.asarray(command)
+    if command.shape != (3,):
+        raise ValueError(f"reward: expected a command (vx, vy, yaw_rate) of shape (3,), got {command.shape}")
+    heading_d = jnp.asarray(heading_d)
+    return jnp.stack([TERMS[name](cfg, robot, command, torque, heading_d) for name in RewardConfig.TERMS])
 
 
 def weight_vector(cfg: RewardConfig, names: tuple[str, ...] = RewardConfig.TERMS) -> jax.Array:
