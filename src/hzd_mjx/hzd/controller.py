@@ -130,7 +130,7 @@ def _step_turn(cfg: ControllerConfig, q: jax.Array, stance: jax.Array, heading_d
     the hip yaws (module docstring)."""
     delta = regulators.turn_delta(heading_d, yaw, yaw_rate, cfg.step_time_s, cfg.heading_gain, cfg.turn_max_rad)
     start_stance, start_swing, _, _ = regulators.turn_offsets(delta, 0.0)
-    q = q.at[symmetry.leg_motor_index(stance, symmetry.HIP_YAW)].add(-start_stance)
+    q = jnp.asarray(q).at[symmetry.leg_motor_index(stance, symmetry.HIP_YAW)].add(-start_stance)
     return delta, q.at[symmetry.leg_motor_index(1 - stance, symmetry.HIP_YAW)].add(-start_swing)
 
 
