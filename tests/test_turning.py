@@ -106,8 +106,10 @@ def test_a_positive_turn_yaws_the_pelvis_counter_clockwise_on_its_stance_foot(mo
         base_pelvis, base_foot = _turn_on_one_foot(model, stance, 0.0)
         for delta in (0.2, -0.2):
             pelvis, foot = _turn_on_one_foot(model, stance, delta)
-            turned, foot_turned = (float(frames.wrap_angle(jnp.float32(x - base))) for x, base in ((pelvis, base_pelvis), (foot, base_foot)))
-            assert np.sign(turned) == np.sign(delta) and 0.3 * abs(delta) < abs(turned) < 1.2 * abs(delta), (stance, delta, turned)
+            turned, foot_turned = (float(frames.wrap_angle(jnp.float32(x - base)))
+                                   for x, base in ((pelvis, base_pelvis), (foot, base_foot)))
+            assert np.sign(turned) == np.sign(delta), (stance, delta, turned)
+            assert 0.3 * abs(delta) < abs(turned) < 1.2 * abs(delta), (stance, delta, turned)
             assert np.sign(foot_turned) == np.sign(delta) and abs(foot_turned) > abs(turned), (stance, delta, foot_turned)
 
 
