@@ -100,7 +100,8 @@ def _random_state(template: controller.ControllerState, rng: np.random.Generator
         num_samples=float(rng.integers(0, 40)), avg_velocity=uniform(-1, 1, 2), avg_error=uniform(-1, 1, 2),
         avg_velocity_prev=uniform(-1, 1, 2),
         mid_velocity=uniform(-1, 1, 2), mid_velocity_prev=uniform(-1, 1, 2), mid_captured=bool(rng.integers(0, 2)),
-        foot_offset=uniform(-0.2, 0.2, 2), heading_d=uniform(-3, 3), turn_delta=uniform(-0.3, 0.3), params=decode(jnp.asarray(outputs), config_lib.Config().controller),
+        foot_offset=uniform(-0.2, 0.2, 2), heading_d=uniform(-3, 3), turn_delta=uniform(-0.3, 0.3),
+        params=decode(jnp.asarray(outputs), config_lib.Config().controller),
     )
 
 
