@@ -17,31 +17,33 @@ import pytest
 
 from hzd_mjx import config as config_lib
 from hzd_mjx.evaluate import cli, metrics, plots, scenarios, suite
-from hzd_mjx.evaluate.trajectory import CSV_COLUMNS, Trajectory, read_csv, write_csv
+from hzd_mjx.evaluate.trajectory import CSV_COLUMNS, Trajectory, csv_rows, read_csv, write_csv
 from hzd_mjx.robot import names
 
 STEP_S = 0.35
 BIAS_VX, SWAY_VY = 0.05, 0.05  # vx = cmd + bias + sine over one step; vy = cmd + sine over two steps
+BIAS_YAW_RATE = 0.02  # rad/s, the yaw rate beyond the command's where a test asks for it
 PUSH_LIMIT_N = 37.3
 MULTIPLIERS = np.array([0.7, -0.45, 0.2])
 
 
 def _schedules(scenario, dt):
-    """(t (T,), cmd (T, 2), force (T, 3)): the scenario's command and push force at every tick of dt seconds."""
+    """(t (T,), cmd (T, 3), force (T, 3)): the scenario's command and push force at every tick of dt seconds."""
     count = scenarios.num_ticks(scenario.duration_s, dt)
     first = lambda t: int(np.ceil(t / dt - 1e-6))  # noqa: E731 -- the first tick at or after t
-    t, cmd, force = np.arange(count) * dt, np.zeros((count, 2)), np.zeros((count, 3))
+    t, cmd, force = np.arange(count) * dt, np.zeros((count, 3)), np.zeros((count, 3))
     for command in scenario.commands:
-        cmd[first(command.t):] = (command.vx, command.vy)
+        cmd[first(command.t):] = (command.vx, command.vy, command.yaw_rate)
     for push in scenario.pushes:
         force[first(push.t):first(push.t + push.duration_s)] += push.force_N
     return t, cmd, force
 
 
-def synthetic_gait(scenario, dt=0.001, asymmetry=0.0, fall_at=None):
+def synthetic_gait(scenario, dt=0.001, asymmetry=0.0, fall_at=None, yaw_rate_bias=0.0):
     """A Trajectory of an ideal walker following `scenario`: per-step mean vx = cmd + BIAS_VX, per-step
     mean vy = cmd +- 2 SWAY_VY / pi (alternating), joints mirrored between the legs one step apart
-    (the right leg's amplitude scaled by 1 + asymmetry)."""
+    (the right leg's amplitude scaled by 1 + asymmetry), the yaw turning at the command's yaw rate plus
+    yaw_rate_bias (wrapped; world-frame velocities that do not turn with it)."""
     t, cmd, force = _schedules(scenario, dt)
     step_index = np.floor(t / STEP_S + 1e-9).astype(int)
     stance = (step_index + 1) % 2
@@ -50,7 +52,8 @@ def synthetic_gait(scenario, dt=0.001, asymmetry=0.0, fall_at=None):
                            cmd[:, 1] + SWAY_VY * np.sin(np.pi * t / STEP_S),
                            0.02 * np.cos(2 * np.pi * t / STEP_S)])
     pos = np.cumsum(vel, axis=0) * dt + [0.0, 0.0, 0.95]
-    rpy = np.column_stack([0.02 * np.sin(np.pi * t / STEP_S), 0.01 * np.cos(2 * np.pi * t / STEP_S), np.zeros_like(t)])
+    yaw = np.angle(np.exp(1j * (np.cumsum(cmd[:, 2]) * dt + yaw_rate_bias * t)))  # wrapped, as the robot measures it
+    rpy = np.column_stack([0.02 * np.sin(np.pi * t / STEP_S), 0.01 * np.cos(2 * np.pi * t / STEP_S), yaw])
     joint_q = np.zeros((len(t), len(names.JOINTS)))
     joint_dq = np.zeros_like(joint_q)
     w = np.pi / STEP_S  # gait (two-step) frequency
@@ -146,7 +149,7 @@ def test_csv_has_exactly_the_columns(tmp_path):
     traj = synthetic_gait(scenario, fall_at=6.0)
     path = write_csv(traj, tmp_path / "run.csv", rate_hz=200)
     lines = path.read_text().splitlines()
-    assert lines[0] == "t,cmd_vx,cmd_vy,x,y,z,vx,vy,roll,pitch,yaw,fx,fy,fz,fell"
+    assert lines[0] == "t,cmd_vx,cmd_vy,cmd_yaw_rate,cmd_heading,x,y,z,vx,vy,roll,pitch,yaw,fx,fy,fz,fell"
     assert tuple(lines[0].split(",")) == CSV_COLUMNS
     table = read_csv(path)
     strided = int(np.ceil(len(traj) / 5))  # every 5th sample, plus the last one when the stride skips it
@@ -180,6 +183,26 @@ def test_per_step_velocity_and_tracking_error_known_answers():
     assert error["vy_mps"] == pytest.approx(2 * SWAY_VY / np.pi, abs=1e-3)
     assert np.mean(np.abs(traj.pelvis_vel[-10000:, 0] - 0.5)) > BIAS_VX + 0.01
     assert error["window_s"] == 10.0 and 27 <= error["num_steps"] <= 29
+    assert error["yaw_rate_radps"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_yaw_rate_tracking_error_unwraps_the_yaw():
+    """Turning in place at 0.5 rad/s for 15 s (more than a turn, the measured yaw wrapping at +-pi): per step the
+    unwrapped yaw change over its duration is the command's rate plus the walker's bias; the CSV holds the
+    commanded yaw rate and its integral."""
+    scenario = scenarios.extended_scenarios()["turn_in_place_+0.5"]
+    traj = synthetic_gait(scenario, yaw_rate_bias=BIAS_YAW_RATE)
+    assert np.ptp(traj.rpy[:, 2]) > 6.0  # it wrapped
+    steps = metrics.per_step_velocity(traj)
+    np.testing.assert_allclose(steps.yaw_rate, 0.5 + BIAS_YAW_RATE, atol=1e-6)
+    np.testing.assert_allclose(steps.cmd[:, 2], 0.5)
+    error = metrics.tracking_error(traj, scenario.tracking_window_s, scenario.duration_s)
+    assert error["yaw_rate_radps"] == pytest.approx(BIAS_YAW_RATE, abs=1e-6)
+    rows = csv_rows(traj, 200.0)
+    assert rows.shape[1] == len(CSV_COLUMNS)
+    columns = {name: rows[:, i] for i, name in enumerate(CSV_COLUMNS)}
+    np.testing.assert_allclose(columns["cmd_yaw_rate"], 0.5)
+    np.testing.assert_allclose(columns["cmd_heading"], 0.5 * columns["t"], atol=1e-9)
 
 
 def test_heading_frame_rotation():
@@ -506,6 +529,9 @@ def test_cli_plans():
     assert "varying_speed" not in [s.name for s in quick] and analyses == {"limit_cycle"}
     chosen, analyses = cli.resolve_plan(["speed_vx_+1.0", "floquet"], [], quick=False)
     assert [s.name for s in chosen] == ["speed_vx_+1.0"] and analyses == {"floquet"}
+    grouped, analyses = cli.resolve_plan(["fixed_speed", "extended_commands"], ["speed_vx_+1.5"], quick=True)
+    assert [s.name for s in grouped] == ["fixed_speed", *[n for n in scenarios.extended_scenarios() if n != "speed_vx_+1.5"]]
+    assert analyses == set()
     tasks = suite.plan_tasks(*cli.resolve_plan(["limit_cycle"], [], quick=False))
     assert [suite.task_key(t) for t in tasks] == ["fixed_speed"] and tasks[0].limit_cycle
 

@@ -66,8 +66,8 @@ def test_trajectory_records_schedules_and_steps(untrained):
     assert len(traj) == 500 and not traj.fell.any()
     np.testing.assert_allclose(traj.t[:3], [0.0, 0.001, 0.002])
     assert traj.force[120, 0] == 30.0 and traj.force[160, 0] == 0.0
-    np.testing.assert_allclose(traj.cmd[100], [0.3, 0.0])
-    np.testing.assert_allclose(traj.cmd[300], [-0.2, 0.1], atol=1e-7)
+    np.testing.assert_allclose(traj.cmd[100], [0.3, 0.0, 0.0])
+    np.testing.assert_allclose(traj.cmd[300], [-0.2, 0.1, 0.0], atol=1e-7)
     np.testing.assert_allclose(traj.pelvis_pos[0, 2], cassie.STANDING_PELVIS_HEIGHT_M, atol=1e-6)
     assert np.all(np.abs(np.diff(traj.pelvis_pos, axis=0)).max(axis=0) < 0.01)  # continuous at 1 kHz
     # Right stance first, the legs swap at t_step = 0.35 s, and the phase restarts there.

@@ -37,8 +37,23 @@ def test_push_reset_and_unknown_keys():
     assert keys.apply_key("kp4", state).push_N == (0.0, 40.0, 0.0)
     assert keys.apply_key("9", state).push_N == (0.0, -40.0, 0.0)
     assert keys.apply_key("r", state).reset and not state.reset
-    assert keys.apply_key("q", state) is state
-    assert [keys.key_name(c) for c in (87, 265, 32, 328, 56, 82, 81)] == ["w", "up", "space", "kp8", "8", "r", None]
+    assert keys.apply_key("x", state) is state
+    assert [keys.key_name(c) for c in (87, 265, 32, 328, 56, 82, 81, 69, 88)] == ["w", "up", "space", "kp8", "8", "r", "q",
+                                                                              "e", None]
+
+
+def test_turn_keys_step_the_yaw_rate_within_half_a_radian_per_second():
+    """Q turns left (counter-clockwise, + yaw rate), E right, 0.1 rad/s a press within +-0.5; space stops turning."""
+    state = keys.apply_key("q", keys.apply_key("q", keys.KeyState()))
+    assert state.yaw_rate == 0.2 and (state.vx, state.vy) == (0.0, 0.0)
+    for _ in range(10):
+        state = keys.apply_key("q", state)
+    assert state.yaw_rate == 0.5
+    for _ in range(20):
+        state = keys.apply_key("e", state)
+    assert state.yaw_rate == -0.5
+    assert keys.apply_key("e", keys.apply_key("q", keys.KeyState())).yaw_rate == 0.0
+    assert keys.apply_key("space", keys.apply_key("w", state)) == keys.KeyState()
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +103,7 @@ def test_headless_replays_key_events(tmp_path):
     scenario.write_text(json.dumps({"name": "walk", "duration_s": 4.0, "commands": [{"t": 0.0, "vx": 0.5, "vy": 0.0}]}))
     events = tmp_path / "events.json"
     events.write_text(json.dumps([{"t": 1.0, "key": "w"}, {"t": 1.5, "key": "kp8"}, {"t": 2.0, "key": "left"},
+                                  {"t": 2.5, "key": "q"}, {"t": 2.5, "key": "q"}, {"t": 2.8, "key": "e"},
                                   {"t": 3.0, "key": "space"}]))
     out = tmp_path / "new" / "play.csv"
     assert cli.main(["--headless", "--scenario", str(scenario), "--events", str(events), "--csv", str(out)]) == 0
@@ -95,6 +111,8 @@ def test_headless_replays_key_events(tmp_path):
     t = rows["t"]
     np.testing.assert_allclose(rows["cmd_vx"], np.select([t < 1.0, t < 3.0], [0.5, 0.6], 0.0), atol=1e-6)
     np.testing.assert_allclose(rows["cmd_vy"], np.select([t < 2.0, t < 3.0], [0.0, 0.1], 0.0), atol=1e-6)
+    np.testing.assert_allclose(rows["cmd_yaw_rate"], np.select([t < 2.5, t < 2.8, t < 3.0], [0.0, 0.2, 0.1], 0.0), atol=1e-6)
+    assert rows["cmd_heading"][-1] == pytest.approx(0.2 * 0.3 + 0.1 * 0.2, abs=2e-3)  # the yaw rate's integral
     pushed = (t >= 1.5 - 1e-9) & (t <= 1.6 + 1e-9)  # 0.1 s on the kernel's float32 clock: to 1.6 s inclusive
     np.testing.assert_array_equal(rows["fx"], np.where(pushed, 40.0, 0.0))
     assert not rows["fy"].any() and not rows["fell"].any()
@@ -111,7 +129,7 @@ def test_no_display_says_so(monkeypatch, capsys):
 
 
 @pytest.mark.parametrize("text, field", [
-    ('[{"t": 1.0, "key": "q"}]', "[0].key"),
+    ('[{"t": 1.0, "key": "x"}]', "[0].key"),
     ('[{"t": 1.0, "key": "w"}, {"t": "soon", "key": "w"}]', "[1].t"),
     ('[{"t": 1.0, "key": "w", "hold": 2}]', "[0].hold"),
     ('{"t": 1.0}', "JSON list"),
@@ -163,7 +181,8 @@ def test_viewer_loop_takes_keys_and_keeps_the_mouse_perturbation(policy, monkeyp
                         lambda m, d, key_callback: viewers.append(_FakeViewer(m, d, key_callback)) or viewers[-1])
     player = session.Player(theta, config, Scenario("play", np.inf, (Command(0.0, 0.0, 0.0),)))
     assert cli.run_viewer(player) == 0
-    assert player.command == (pytest.approx(0.1), 0.0)
+    assert player.command == (pytest.approx(0.1), 0.0, 0.0)
     assert player.data.xfrc_applied[1, 3] == 5.0  # the viewer's torque survived the kernel's push write
     labels, values = viewers[0].texts[-1][2:]
     assert "real-time factor" in labels and "+0.10" in values
+    assert "command yaw rate" in labels and "+0.00 rad/s" in values

@@ -43,6 +43,24 @@ def test_builtin_suite_holds_the_papers_tests():
     assert all(scenarios._NAME_RE.match(name) for name in suite)
 
 
+def test_the_extended_commands_are_a_group_of_their_own():
+    """Turning in place, circles and speeds beyond the trained range: loadable by name, in neither the paper's
+    suite (the default run) nor the gates' targets."""
+    from hzd_mjx import gates
+
+    extended = scenarios.extended_scenarios()
+    expected = {"turn_in_place_+0.5": (0.0, 0.0, 0.5), "turn_in_place_-0.5": (0.0, 0.0, -0.5),
+                "circle_vx_+0.5_yaw_+0.3": (0.5, 0.0, 0.3), "circle_vx_+0.5_yaw_-0.3": (0.5, 0.0, -0.3),
+                "speed_vx_+1.5": (1.5, 0.0, 0.0), "speed_vx_-1.0": (-1.0, 0.0, 0.0),
+                "speed_vy_+0.5": (0.0, 0.5, 0.0), "speed_vy_-0.5": (0.0, -0.5, 0.0)}
+    assert {name: (s.commands[0].vx, s.commands[0].vy, s.commands[0].yaw_rate) for name, s in extended.items()} == expected
+    assert all(s.duration_s == 15.0 and not s.pushes and len(s.commands) == 1 for s in extended.values())
+    assert not set(extended) & set(scenarios.builtin_scenarios()) and not set(extended) & set(gates.PAPER_SUITE)
+    assert load_scenario("turn_in_place_-0.5") == extended["turn_in_place_-0.5"]
+    assert all(scenarios._NAME_RE.match(name) for name in extended)
+    assert all(c.yaw_rate == 0.0 for s in scenarios.builtin_scenarios().values() for c in s.commands)
+
+
 def test_push_search_scenario_directions():
     for direction, unit in (("forward", (1, 0)), ("backward", (-1, 0)), ("left", (0, 1)), ("right", (0, -1))):
         s = scenarios.push_search_scenario(direction, 30.0)
@@ -58,8 +76,14 @@ def test_load_by_name_and_file_round_trip(tmp_path):
     path.write_text(json.dumps(data))
     loaded = load_scenario(path)
     assert loaded.name == "my_test" and loaded.dt == 0.00025 and loaded.tracking_window_s == 4.0
-    assert loaded.commands[1] == scenarios.Command(4.0, 1.0, -0.1)
+    assert loaded.commands[1] == scenarios.Command(4.0, 1.0, -0.1) and loaded.commands[1].yaw_rate == 0.0
     assert parse_scenario(loaded.to_dict()) == loaded
+    assert "yaw_rate" not in loaded.to_dict()["commands"][0]  # the file format of a scenario without turning
+    turning = _valid()
+    turning["commands"][1]["yaw_rate"] = -0.3
+    parsed = parse_scenario(turning)
+    assert parsed.commands[1] == scenarios.Command(4.0, 1.0, -0.1, -0.3)
+    assert parse_scenario(parsed.to_dict()) == parsed
     no_pushes = _valid()
     del no_pushes["pushes"]
     assert parse_scenario(no_pushes).pushes == ()
@@ -106,6 +130,8 @@ BAD = {
     "command missing vy": (_with(commands=[{"t": 0, "vx": 0.1}]), "commands[0].vy: missing field"),
     "command unknown field": (_command(0, yaw=1.0), "commands[0].yaw: unknown field"),
     "command vx string": (_command(1, vx="fast"), "commands[1].vx: expected a number"),
+    "command yaw rate string": (_command(1, yaw_rate="left"), "commands[1].yaw_rate: expected a number"),
+    "command yaw rate bool": (_command(0, yaw_rate=True), "commands[0].yaw_rate: expected a number"),
     "first command late": (_command(0, t=1.0), "commands[0].t: the first command must start at t = 0"),
     "non-increasing times": (_command(1, t=0.0), "commands[1].t: command times must increase strictly"),
     "command after the end": (_command(1, t=10.0), "commands[1].t: must be < duration_s"),

@@ -8,7 +8,8 @@ With no --scenario, runs every built-in scenario (`--list` shows them) and the a
 push_search (largest survivable push, 4 directions), limit_cycle (Fig. 10 and the symmetry measure,
 from the fixed_speed run) and floquet (multipliers of the step-to-step return map). --scenario
 takes built-in names, scenario JSON files (format: `hzd_mjx.evaluate.scenarios`) and analysis
-names; --skip leaves names out; --quick skips push_search and floquet, the slow parts.
+names, and the group name extended_commands (turning and speeds beyond the trained range, outside the
+paper's suite and the default run); --skip leaves names out; --quick skips push_search and floquet, the slow parts.
 --randomize N also runs each selected scenario on N randomized models (link masses, a pelvis payload,
 floor friction, joint damping, motor strength), each run with its own control latency and observation noise
 (`evaluate.robustness.EVAL_RANDOMIZE`), drawn from --randomize-seed, on the numba tick: report.json's
@@ -116,6 +117,8 @@ def resolve_plan(names: list[str] | None, skip: list[str], quick: bool) -> tuple
         for item in names:
             if item in ANALYSES:
                 analyses.add(item)
+            elif item == scenarios_lib.EXTENDED_GROUP:
+                selected.extend(scenarios_lib.extended_scenarios().values())
             else:
                 selected.append(scenarios_lib.load_scenario(item))
     seen: set[str] = set()
@@ -217,8 +220,12 @@ def _previous_report(out: pathlib.Path, checkpoint: str) -> dict | None:
 
 
 def _list_builtins() -> None:
-    for name, scenario in scenarios_lib.builtin_scenarios().items():
-        commands = ", ".join(f"t={c.t:g}: ({c.vx:+.1f}, {c.vy:+.1f})" for c in scenario.commands)
+    extended = scenarios_lib.extended_scenarios()
+    for name, scenario in {**scenarios_lib.builtin_scenarios(), **extended}.items():
+        if name == next(iter(extended)):
+            print(f"{scenarios_lib.EXTENDED_GROUP} (not in the default run; --scenario {scenarios_lib.EXTENDED_GROUP}):")
+        commands = ", ".join(f"t={c.t:g}: ({c.vx:+.1f}, {c.vy:+.1f}" + (f", yaw {c.yaw_rate:+.1f} rad/s)" if c.yaw_rate else ")")
+                             for c in scenario.commands)
         pushes = "".join(f"; push {list(p.force_N)} N at {p.t:g} s for {p.duration_s:g} s" for p in scenario.pushes)
         print(f"{name:28s} {scenario.duration_s:5.1f} s  cmd {commands}{pushes}")
     print("analyses: " + ", ".join(ANALYSES) + f" (--quick skips {', '.join(SLOW_ANALYSES)})")

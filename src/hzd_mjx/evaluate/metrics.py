@@ -53,7 +53,8 @@ class StepVelocity:
     t_start: np.ndarray  # (K,) s
     t_end: np.ndarray  # (K,) s
     v: np.ndarray  # (K, 2) mean heading-frame vx, vy over the step, m/s
-    cmd: np.ndarray  # (K, 2) mean command over the step, m/s
+    cmd: np.ndarray  # (K, 3) mean command over the step: vx, vy m/s, yaw rate rad/s
+    yaw_rate: np.ndarray  # (K,) mean yaw rate over the step: its unwrapped yaw change / its duration, rad/s
     stance: np.ndarray  # (K,) symmetry.LEFT (0) or symmetry.RIGHT (1)
 
     @property
@@ -66,27 +67,31 @@ def per_step_velocity(traj: Trajectory) -> StepVelocity:
     traj = _before_fall(traj)
     bounds = step_bounds(traj)
     velocity = heading_velocity(traj)
-    rows = [(traj.t[a], traj.t[b], velocity[a:b].mean(0), traj.cmd[a:b].mean(0), traj.stance[a])
-            for a, b in zip(bounds[:-1], bounds[1:])]
+    yaw = np.unwrap(np.asarray(traj.rpy[:, 2], float))
+    rows = [(traj.t[a], traj.t[b], velocity[a:b].mean(0), traj.cmd[a:b].mean(0), traj.stance[a],
+             (yaw[b] - yaw[a]) / (traj.t[b] - traj.t[a])) for a, b in zip(bounds[:-1], bounds[1:])]
     if not rows:
-        return StepVelocity(np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int))
-    t_start, t_end, v, cmd, stance = zip(*rows)
-    return StepVelocity(np.array(t_start), np.array(t_end), np.array(v), np.array(cmd), np.array(stance, int))
+        return StepVelocity(np.zeros(0), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, int))
+    t_start, t_end, v, cmd, stance, yaw_rate = zip(*rows)
+    return StepVelocity(t_start=np.array(t_start), t_end=np.array(t_end), v=np.array(v), cmd=np.array(cmd),
+                        yaw_rate=np.array(yaw_rate), stance=np.array(stance, int))
 
 
 def tracking_error(traj: Trajectory, window_s: float, duration_s: float) -> TrackingError:
-    """Mean absolute error of per-step vx and vy against the command, over steps whose middle lies
+    """Mean absolute error of per-step vx, vy and yaw rate against the command, over steps whose middle lies
     in the last `window_s` seconds of the scenario (none after a fall).
 
-    Returns {'vx_mps', 'vy_mps' (None without steps), 'num_steps', 'window_s'}.
+    Returns {'vx_mps', 'vy_mps', 'yaw_rate_radps' (None without steps), 'num_steps', 'window_s'}.
     """
     steps = per_step_velocity(traj)
     keep = steps.t_mid >= duration_s - window_s
-    error = np.abs(steps.v[keep] - steps.cmd[keep])
+    error = np.abs(steps.v[keep] - steps.cmd[keep, :2])
+    yaw_rate_error = np.abs(steps.yaw_rate[keep] - steps.cmd[keep, 2])
     have = bool(keep.any())
     return {
         "vx_mps": float(error[:, 0].mean()) if have else None,
         "vy_mps": float(error[:, 1].mean()) if have else None,
+        "yaw_rate_radps": float(yaw_rate_error.mean()) if have else None,
         "num_steps": int(keep.sum()),
         "window_s": float(window_s),
     }

@@ -75,7 +75,7 @@ def step_errors(traj: Trajectory, scenario: Scenario) -> np.ndarray:
     (`metrics.tracking_error`'s steps)."""
     steps = metrics.per_step_velocity(traj)
     keep = steps.t_mid >= scenario.duration_s - scenario.tracking_window_s
-    return np.abs(steps.v[keep] - steps.cmd[keep]).reshape(-1, 2)
+    return np.abs(steps.v[keep] - steps.cmd[keep, :2]).reshape(-1, 2)
 
 
 def summarize_randomized(task: RandomizedTask, values: list[dict], trajectories: list[Trajectory]) -> RandomizedEntry:

@@ -57,7 +57,7 @@ def scenario_backend(config: Config, num_envs: int, model: mujoco.MjModel | None
 
 
 def scenario_episode(scenario: Scenario) -> episode_lib.Episode:
-    commands = np.array([[c.t, c.vx, c.vy] for c in scenario.commands], np.float32)
+    commands = np.array([[c.t, c.vx, c.vy, c.yaw_rate] for c in scenario.commands], np.float32)
     pushes = np.array([[p.t, p.duration_s, *p.force_N] for p in scenario.pushes], np.float32).reshape(-1, 5)
     return episode_lib.from_schedules(commands, pushes)
 
@@ -111,7 +111,7 @@ class Recording:
     alive: np.ndarray  # (T,) nonzero while the robot stands
     stance: np.ndarray  # (T,) the controller's stance side, symmetry.LEFT or RIGHT
     step_start_s: np.ndarray  # (T,) the controller's step start time, s
-    cmd: np.ndarray  # (T, 2) commanded vx, vy, m/s (heading frame)
+    cmd: np.ndarray  # (T, 3) commanded vx, vy, m/s (heading frame), yaw rate, rad/s
     force: np.ndarray  # (T, 3) applied pelvis force, N
 
 
@@ -132,7 +132,7 @@ def make_trajectory(layout, config: Config, recording: Recording, record_qpos: b
     rpy = np.asarray(jax.vmap(frames.quat_to_rpy)(jnp.asarray(qpos[:, 3:7]))) if count else np.zeros((0, 3))
     phase = np.clip((t - recording.step_start_s) / config.controller.step_time_s, 0.0, 1.0 - 1e-9)
     return Trajectory(
-        t=t, cmd=np.asarray(recording.cmd, float).reshape(count, 2), pelvis_pos=qpos[:, 0:3], pelvis_vel=qvel[:, 0:3],
+        t=t, cmd=np.asarray(recording.cmd, float).reshape(count, 3), pelvis_pos=qpos[:, 0:3], pelvis_vel=qvel[:, 0:3],
         rpy=rpy, force=np.where(fell[:, None], 0.0, np.asarray(recording.force, float).reshape(count, 3)), fell=fell,
         joint_q=qpos[:, layout.joint_qpos], joint_dq=qvel[:, layout.joint_qvel],
         stance=np.asarray(recording.stance).astype(int), phase=phase,
@@ -196,7 +196,7 @@ def _record_numba(backend: NativeBackend, thetas: np.ndarray, episodes: episode_
         recordings.append(Recording(
             t=np.arange(len(state)) * dt, qpos=state[:, :nq].copy(), qvel=state[:, nq:].copy(),
             alive=ticks_b[:, R.alive], stance=ticks_b[:, R.stance], step_start_s=ticks_b[:, R.step_start_time_s],
-            cmd=ticks_b[:, R.command:R.command + 2], force=ticks_b[:, R.force:R.force + 3]))
+            cmd=ticks_b[:, R.command:R.command + 3], force=ticks_b[:, R.force:R.force + 3]))
     return recordings
 
 

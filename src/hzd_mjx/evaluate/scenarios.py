@@ -7,7 +7,8 @@ A scenario file is JSON:
       "duration_s": 20.0,                # > 0
       "commands": [                      # >= 1 entry; piecewise constant from each "t"
         {"t": 0.0, "vx": 0.5, "vy": 0.0},  # t in s (the first must be 0, then strictly
-        {"t": 8.0, "vx": 1.0, "vy": 0.0}   # increasing, < duration_s); vx, vy in m/s, heading frame
+        {"t": 8.0, "vx": 1.0, "vy": 0.0,   # increasing, < duration_s); vx, vy in m/s, heading frame;
+         "yaw_rate": 0.3}                  # optional yaw rate, rad/s (+ counter-clockwise from above), default 0
       ],
       "pushes": [                        # optional, default []; forces add up where they overlap
         {"t": 2.0, "duration_s": 0.1, "force_N": [25.0, 0.0, 0.0]}
@@ -17,8 +18,10 @@ A scenario file is JSON:
     }                                    # (default: duration_s - 5 s, or the whole run if shorter)
 
 Unknown fields, missing fields, wrong types and bad values fail with `ScenarioError`, a one-line
-message naming the file and the field. `load_scenario` also accepts the name of a built-in scenario
-(`builtin_scenarios()`).
+message naming the file and the field. `load_scenario` also accepts the name of a built-in scenario:
+the paper's suite (`builtin_scenarios()`, the default run), or the extended commands
+(`extended_scenarios()`: turning and speeds beyond the trained range, run by name or as the group
+`EXTENDED_GROUP`; in neither the default run nor the gates).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ class Command:
     t: float  # s, from when this command holds
     vx: float  # m/s, heading frame
     vy: float  # m/s, heading frame
+    yaw_rate: float = 0.0  # rad/s, + counter-clockwise seen from above
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +82,8 @@ class Scenario:
         out: dict[str, Any] = {
             "name": self.name,
             "duration_s": self.duration_s,
-            "commands": [{"t": c.t, "vx": c.vx, "vy": c.vy} for c in self.commands],
+            "commands": [{"t": c.t, "vx": c.vx, "vy": c.vy, **({"yaw_rate": c.yaw_rate} if c.yaw_rate else {})}
+                         for c in self.commands],
             "pushes": [{"t": p.t, "duration_s": p.duration_s, "force_N": list(p.force_N)} for p in self.pushes],
         }
         if self.dt is not None:
@@ -118,8 +123,9 @@ def _fields(data: Any, where: str, field: str, required: tuple[str, ...], option
 
 
 def _parse_command(data: Any, where: str, field: str) -> Command:
-    _fields(data, where, field, ("t", "vx", "vy"))
-    return Command(*(_number(data[k], where, f"{field}.{k}") for k in ("t", "vx", "vy")))
+    _fields(data, where, field, ("t", "vx", "vy"), ("yaw_rate",))
+    yaw_rate = _number(data["yaw_rate"], where, f"{field}.yaw_rate") if "yaw_rate" in data else 0.0
+    return Command(*(_number(data[k], where, f"{field}.{k}") for k in ("t", "vx", "vy")), yaw_rate)
 
 
 def _parse_push(data: Any, where: str, field: str, duration_s: float) -> Push:
@@ -181,8 +187,8 @@ def parse_scenario(data: Any, where: str = "<dict>") -> Scenario:
 
 
 def load_scenario(path_or_name: str | pathlib.Path) -> Scenario:
-    """A scenario from a JSON file, or a built-in scenario by name ('fixed_speed')."""
-    builtin = builtin_scenarios()
+    """A scenario from a JSON file, or a built-in scenario by name ('fixed_speed', or one of `extended_scenarios`)."""
+    builtin = {**builtin_scenarios(), **extended_scenarios()}
     if str(path_or_name) in builtin and not pathlib.Path(path_or_name).is_file():
         return builtin[str(path_or_name)]
     path = pathlib.Path(path_or_name)
@@ -201,9 +207,10 @@ def load_scenario(path_or_name: str | pathlib.Path) -> Scenario:
 # The built-in suite.
 
 
-def constant_speed(name: str, vx: float, vy: float, duration_s: float, pushes: tuple[Push, ...] = ()) -> Scenario:
-    """A scenario named `name` of duration_s at one command (vx, vy), m/s, with the pushes."""
-    return Scenario(name, duration_s, (Command(0.0, vx, vy),), pushes)
+def constant_speed(name: str, vx: float, vy: float, duration_s: float, pushes: tuple[Push, ...] = (),
+                   yaw_rate: float = 0.0) -> Scenario:
+    """A scenario named `name` of duration_s at one command (vx, vy) m/s, yaw_rate rad/s, with the pushes."""
+    return Scenario(name, duration_s, (Command(0.0, vx, vy, yaw_rate),), pushes)
 
 
 def push_test(name: str, vx: float, force_N: tuple[float, float, float], duration_s: float = 10.0) -> Scenario:
@@ -242,6 +249,20 @@ def builtin_scenarios() -> dict[str, Scenario]:
     for direction, force in (("forward", 40.0), ("backward", -45.0)):
         for vx in (0.0, 0.5):
             scenarios.append(push_test(_push_name(direction, abs(force), vx), vx, (force, 0.0, 0.0)))
+    return {s.name: s for s in scenarios}
+
+
+# The extended commands: a group of built-in scenarios outside the paper's suite (and the gates), which the
+# recipe does not train yet: turning in place, circles, and speeds beyond the trained range.
+EXTENDED_GROUP = "extended_commands"
+
+
+def extended_scenarios() -> dict[str, Scenario]:
+    """Name -> scenario of the extended commands (15 s each at one command)."""
+    scenarios = [constant_speed(f"turn_in_place_{r:+.1f}", 0.0, 0.0, 15.0, yaw_rate=r) for r in (0.5, -0.5)]
+    scenarios += [constant_speed(f"circle_vx_+0.5_yaw_{r:+.1f}", 0.5, 0.0, 15.0, yaw_rate=r) for r in (0.3, -0.3)]
+    scenarios += [constant_speed(_speed_name("vx", vx), vx, 0.0, 15.0) for vx in (1.5, -1.0)]
+    scenarios += [constant_speed(_speed_name("vy", vy), 0.0, vy, 15.0) for vy in (0.5, -0.5)]
     return {s.name: s for s in scenarios}
 
 

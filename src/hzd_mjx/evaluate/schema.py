@@ -12,6 +12,7 @@ class TrackingError(TypedDict):
 
     vx_mps: float | None  # None without a complete step in the window
     vy_mps: float | None
+    yaw_rate_radps: float | None  # each step's unwrapped yaw change / its duration against the commanded yaw rate
     num_steps: int
     window_s: float
 

@@ -9,7 +9,8 @@ import numpy as np
 
 from hzd_mjx.robot import names
 
-CSV_COLUMNS = ("t", "cmd_vx", "cmd_vy", "x", "y", "z", "vx", "vy", "roll", "pitch", "yaw", "fx", "fy", "fz", "fell")
+CSV_COLUMNS = ("t", "cmd_vx", "cmd_vy", "cmd_yaw_rate", "cmd_heading", "x", "y", "z", "vx", "vy", "roll", "pitch", "yaw",
+               "fx", "fy", "fz", "fell")
 MIN_CSV_RATE_HZ = 100.0
 
 
@@ -22,7 +23,7 @@ class Trajectory:
     """
 
     t: np.ndarray  # (T,) s
-    cmd: np.ndarray  # (T, 2) commanded vx, vy, m/s (heading frame)
+    cmd: np.ndarray  # (T, 3) commanded vx, vy, m/s (heading frame), yaw rate, rad/s
     pelvis_pos: np.ndarray  # (T, 3) m
     pelvis_vel: np.ndarray  # (T, 3) m/s
     rpy: np.ndarray  # (T, 3) roll, pitch, yaw, rad
@@ -36,7 +37,7 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         count = len(self.t)
-        shapes = {"t": (), "cmd": (2,), "pelvis_pos": (3,), "pelvis_vel": (3,), "rpy": (3,), "force": (3,), "fell": (),
+        shapes = {"t": (), "cmd": (3,), "pelvis_pos": (3,), "pelvis_vel": (3,), "rpy": (3,), "force": (3,), "fell": (),
                   "joint_q": (len(names.JOINTS),), "joint_dq": (len(names.JOINTS),), "stance": (), "phase": ()}
         for field, tail in shapes.items():
             shape = np.shape(getattr(self, field))
@@ -73,8 +74,17 @@ class Trajectory:
                              for f in dataclasses.fields(self)})
 
 
+def commanded_heading(traj: Trajectory) -> np.ndarray:
+    """(T,) rad: the commanded yaw rate integrated from the run's start (each sample's rate held until the next
+    sample; the heading an episode that starts facing world +x is commanded to have)."""
+    if len(traj) == 0:
+        return np.zeros(0)
+    held = traj.cmd[:-1, 2] * np.diff(traj.t)
+    return np.concatenate([[traj.cmd[0, 2] * traj.t[0]], traj.cmd[0, 2] * traj.t[0] + np.cumsum(held)])
+
+
 def csv_rows(traj: Trajectory, rate_hz: float = 200.0) -> np.ndarray:
-    """The CSV table, (rows, 15) in CSV_COLUMNS order, at >= rate_hz (an integer stride of traj).
+    """The CSV table, (rows, 17) in CSV_COLUMNS order, at >= rate_hz (an integer stride of traj).
 
     The last sample is always kept, so a run that ends in a fall shows `fell` = 1 in its last row.
     """
@@ -86,13 +96,15 @@ def csv_rows(traj: Trajectory, rate_hz: float = 200.0) -> np.ndarray:
     rows = np.arange(0, len(traj), stride)
     if len(traj) and rows[-1] != len(traj) - 1:
         rows = np.append(rows, len(traj) - 1)
-    columns = [traj.t[rows], traj.cmd[rows], traj.pelvis_pos[rows], traj.pelvis_vel[rows, :2], traj.rpy[rows],
+    columns = [traj.t[rows], traj.cmd[rows], commanded_heading(traj)[rows], traj.pelvis_pos[rows],
+               traj.pelvis_vel[rows, :2], traj.rpy[rows],
                traj.force[rows], traj.fell[rows].astype(float)]
     return np.column_stack(columns)
 
 
 def write_csv(traj: Trajectory, path: str | pathlib.Path, rate_hz: float = 200.0) -> pathlib.Path:
-    """Writes `t, cmd_vx, cmd_vy, x, y, z, vx, vy, roll, pitch, yaw, fx, fy, fz, fell` (SI units; fell 0/1)."""
+    """Writes `CSV_COLUMNS`: t, cmd_vx, cmd_vy, cmd_yaw_rate, cmd_heading, x, y, z, vx, vy, roll, pitch, yaw, fx, fy,
+    fz, fell (SI units; fell 0/1)."""
     rows = csv_rows(traj, rate_hz)
     path = pathlib.Path(path)
     formats = ["%.4f"] + ["%.6g"] * (len(CSV_COLUMNS) - 2) + ["%d"]

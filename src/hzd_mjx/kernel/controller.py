@@ -2,8 +2,9 @@
 
 The controller state is the float row `row` and the int row `ist` (`kernel.state`, the fields of
 `ControllerState`); `w` is the tick's scratch row; cfg the kernel's scalars (`core.KernelConfig`), tables its
-arrays (`core.KernelTables`). The step clock is float32, as the JAX tick's (the same
-ticks swap legs and capture v[k]); everything else float64. The steps, their order and the equations are
+arrays (`core.KernelTables`). The step clock and the commanded heading are float32, as the JAX tick's (the
+same ticks swap legs and capture v[k], the heading does not drift apart over an episode); everything else
+float64. The steps, their order and the equations are
 those of `hzd.controller.tick`, whose docstring explains them (impact invariance, the end postures, the
 leaks, the lateral derivative).
 """
@@ -261,7 +262,7 @@ def tick(cfg, tables, theta, row, ist, robot, t, w):
     joint_q, joint_dq, foot_pos = robot.joint_q, robot.joint_dq, robot.foot_pos
     q, command, inputs, outputs = w[W.q], w[W.command], w[W.inputs], w[W.outputs]
     motor_joints(joint_q, joint_dq, q, w[W.dq])
-    row[F.heading_d] += command[2] * cfg.control_dt_s
+    row[F.heading_d] = np.float32(row[F.heading_d]) + np.float32(command[2]) * np.float32(cfg.control_dt_s)
     if swap_due(cfg, row, ist[I.stance], foot_pos, t):
         swap(cfg, row, ist, q, t, w[W.rpy][2], command[2], w[W.start_q])
     stance = ist[I.stance]

@@ -55,7 +55,7 @@ FLOAT = Fields("Float", (
     ("mid_velocity", _PAIR),  # m/s, v[k] of Eqs. (4, 5)
     ("mid_velocity_prev", _PAIR),  # m/s, v[k-1]
     ("foot_offset", _PAIR),  # rad, [swing hip pitch, swing hip roll], Eqs. (4, 5)
-    ("heading_d", 1),  # rad, the commanded heading (the yaw rate's integral, unwrapped)
+    ("heading_d", 1),  # rad, the commanded heading (the yaw rate's integral, unwrapped), float32 as the JAX tick's
     ("turn_delta", 1),  # rad, this step's turn, fixed at the swap
     ("total", 1),  # the rollout's summed reward
     ("terms", len(RewardConfig.TERMS + RewardConfig.STEP_TERMS)),  # its summed terms, core.TASK_TERMS order

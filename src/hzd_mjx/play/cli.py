@@ -5,7 +5,8 @@
 
 The controller is the numba kernel that trains and evaluates, at the paper's rates (0.5 ms physics, 1 ms
 control) on the full collision model, one tick at a time (`play.session.Player`). Keys: arrows or W/A/S/D
-change vx / vy by 0.1 m/s within the trained ranges, space commands (0, 0), keypad 8/2/4/6 (or 8/7/6/9)
+change vx / vy by 0.1 m/s within the trained ranges, Q/E the yaw rate by 0.1 rad/s within +-0.5 (Q turns left,
+counter-clockwise), space commands (0, 0, 0), keypad 8/2/4/6 (or 8/7/6/9)
 push 40 N for 0.1 s forward/backward/left/right, R resets. A fall resets the robot by itself. Headless, the
 same loop runs without a window for the scenario's duration, as fast as it goes, with key events from a
 JSON file `[{"t": 1.0, "key": "w"}, ...]`. Exit status: 0 done, 1 the work failed, 2 bad input.
@@ -163,9 +164,10 @@ def run_headless(args: argparse.Namespace, player, events) -> int:
 
 
 def _overlay(player, rtf: float) -> tuple[str, str]:
-    (cx, cy), (vx, vy) = player.command, player.step_velocity
-    labels = "command vx, vy\nstep velocity vx, vy\nreal-time factor\nfalls\ntime"
-    values = f"{cx:+.2f}, {cy:+.2f} m/s\n{vx:+.2f}, {vy:+.2f} m/s\n{rtf:.2f}\n{player.num_falls}\n{player.time_s:.1f} s"
+    (cx, cy, cyaw), (vx, vy) = player.command, player.step_velocity
+    labels = "command vx, vy\ncommand yaw rate\nstep velocity vx, vy\nreal-time factor\nfalls\ntime"
+    values = (f"{cx:+.2f}, {cy:+.2f} m/s\n{cyaw:+.2f} rad/s\n{vx:+.2f}, {vy:+.2f} m/s\n{rtf:.2f}\n{player.num_falls}\n"
+              f"{player.time_s:.1f} s")
     return labels, values
 
 

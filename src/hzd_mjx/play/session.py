@@ -7,7 +7,7 @@ arrays, adds the kernel's push force to an external perturbation (the viewer's m
 physics `substeps` times as the kernel's rollout does (mj_step2, then mj_step1). With no keys pressed it
 gives `simulate`'s trajectory to the bit (tests/test_play.py).
 
-The episode arrays hold the scenario's schedules plus NUM_KEY_PUSHES spare push rows. A velocity key
+The episode arrays hold the scenario's schedules plus NUM_KEY_PUSHES spare push rows. A velocity or turn key
 overwrites the command of every row already started (so the new command holds until the scenario's next
 change); a push key starts a spare push row at the tick's time. After a fall (or a reset key) the robot
 restarts from the standing pose; the play clock goes on and the scenario's remaining schedule, shifted to
@@ -67,7 +67,7 @@ class Player:
         self.record, self.record_qpos = record, record_qpos
         self._rows: dict[str, list] = {k: [] for k in ("qpos", "qvel", "alive", "stance", "step_start", "cmd", "force")}
         first = scenario.commands[0]
-        self._restart(0.0, (first.vx, first.vy))
+        self._restart(0.0, (first.vx, first.vy, first.yaw_rate))
 
     # -----------------------------------------------------------------------------------------
     @property
@@ -76,11 +76,11 @@ class Player:
         return self.num_ticks * self.config.env.control_dt_s
 
     @property
-    def command(self) -> tuple[float, float]:
-        """The (vx, vy) command in force at the next tick, m/s."""
+    def command(self) -> tuple[float, float, float]:
+        """The (vx, vy, yaw_rate) command in force at the next tick, m/s and rad/s."""
         cmd_t, cmd = self.state.episode[0][0], self.state.episode[1][0]
         row = kernel.command_segment(cmd_t, kernel.tick_time(self._tick, self.config.env.control_dt_s))
-        return float(cmd[row, 0]), float(cmd[row, 1])
+        return float(cmd[row, 0]), float(cmd[row, 1]), float(cmd[row, 2])
 
     @property
     def step_velocity(self) -> tuple[float, float]:
@@ -89,11 +89,12 @@ class Player:
         return float(row[F.avg_velocity]), float(row[F.avg_velocity + 1])
 
     # -----------------------------------------------------------------------------------------
-    def _schedules(self, offset_s: float, command: tuple[float, float]) -> episode_lib.Episode:
+    def _schedules(self, offset_s: float, command: tuple[float, float, float]) -> episode_lib.Episode:
         """The scenario's schedules from offset_s on, shifted to start at 0 with `command` in force, in
         fixed shapes (rows that never act pad them) so that the jitted start is compiled once."""
         s = self.scenario
-        commands = [(0.0, *command)] + [(c.t - offset_s, c.vx, c.vy) for c in s.commands if c.t > offset_s + 1e-9]
+        commands = [(0.0, *command)] + [(c.t - offset_s, c.vx, c.vy, c.yaw_rate) for c in s.commands
+                                        if c.t > offset_s + 1e-9]
         commands += [(np.inf, *commands[-1][1:])] * (len(s.commands) - len(commands))
         pushes = [(p.t - offset_s, p.duration_s, *p.force_N) for p in s.pushes if p.t >= offset_s - 1e-9]
         pushes += [(np.inf, 0.0, 0.0, 0.0, 0.0)] * (max(1, len(s.pushes)) - len(pushes))
@@ -101,7 +102,7 @@ class Player:
             pushes = []  # from_schedules adds its own zero row, as for the scenario in evaluation
         return episode_lib.from_schedules(np.array(commands), np.array(pushes).reshape(-1, 5))
 
-    def _restart(self, offset_s: float, command: tuple[float, float]) -> None:
+    def _restart(self, offset_s: float, command: tuple[float, float, float]) -> None:
         """The robot at its standing start, the controller started, the schedules from offset_s on."""
         episodes = jax.tree.map(lambda x: x[None], self._schedules(offset_s, command))
         m, d = self.model, self.data
@@ -125,16 +126,17 @@ class Player:
         """The keys pressed since the last tick, in order, applied before this tick."""
         t = kernel.tick_time(self._tick, self.config.env.control_dt_s)
         in_force = self.command
-        state = dataclasses.replace(self.keys, vx=in_force[0], vy=in_force[1])
+        state = dataclasses.replace(self.keys, vx=in_force[0], vy=in_force[1], yaw_rate=in_force[2])
         for key in pressed:
             state = keys_lib.apply_key(key, state)
+        wanted = (state.vx, state.vy, state.yaw_rate)
         if state.reset:
             state = dataclasses.replace(state, reset=False)
-            self._restart(self.time_s, (state.vx, state.vy))
-            t, in_force = 0.0, (state.vx, state.vy)
-        if (state.vx, state.vy) != in_force:
+            self._restart(self.time_s, wanted)
+            t, in_force = 0.0, wanted
+        if wanted != in_force:
             cmd_t, cmd = self.state.episode[0][0], self.state.episode[1][0]
-            cmd[cmd_t <= t] = (state.vx, state.vy)  # every started row: the one in force may be any of them
+            cmd[cmd_t <= t] = wanted  # every started row: the one in force may be any of them
         if state.push_N is not None:
             _, _, push_t, push_dur, push_f, *_ = self.state.episode
             row = self._first_key_push + self._next_key_push
