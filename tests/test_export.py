@@ -16,6 +16,9 @@ from hzd_mjx.hzd.params import decode
 from hzd_mjx.types import RobotState
 
 TOL = dict(rtol=1e-4, atol=1e-5)  # both networks run in float32, summing in different orders
+# The torso torques Kp * angle + Kd * rate of Eqs. (6, 7) can cancel to near 0 from terms of tens of N m, whose float32
+# rounding (1e-6 of them) is then all that is left: their absolute tolerance is that of the terms.
+TAU_FF_ATOL = 1e-4
 
 
 def _config(**controller_fields) -> config_lib.Config:
@@ -59,8 +62,9 @@ def _as_jax(template, tree):
 def _assert_close(jax_tree, numpy_tree, what: str) -> None:
     for path, (a, b) in zip(jax.tree_util.tree_flatten_with_path(jax_tree)[0],
                             zip(jax.tree.leaves(jax_tree), jax.tree.leaves(numpy_tree))):
-        np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), **TOL,
-                                   err_msg=f"{what}{jax.tree_util.keystr(path[0])}")
+        name = jax.tree_util.keystr(path[0])
+        tol = dict(TOL, atol=TAU_FF_ATOL) if name.endswith("tau_ff") else TOL
+        np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), **tol, err_msg=f"{what}{name}")
 
 
 @pytest.fixture(scope="module")
