@@ -72,7 +72,7 @@ def test_reset_and_step_jit_and_give_finite_observations_of_the_declared_size(en
     np.testing.assert_allclose(float(state.pipeline_state.time), 3 * config.env.control_dt_s, rtol=1e-4)
     # The reset key is the episode key, as on the ES backends.
     jax.tree.map(np.testing.assert_array_equal, first.info["episode"], episode_lib.sample_episode(key, config.env))
-    np.testing.assert_array_equal(np.asarray(first.obs[-2:]), np.asarray(first.info["episode"].command[0]))
+    np.testing.assert_array_equal(np.asarray(first.obs[-3:]), np.asarray(first.info["episode"].command[0]))
 
 
 def test_actions_become_torques_within_each_motors_limit(env, first, step_fn):
