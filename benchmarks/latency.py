@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     policy = policy_lib.make_policy(config.policy)
     theta = np.asarray(policy.init(jax.random.PRNGKey(0)))
     robots = robot_states(config, args.warmup + args.ticks)
-    command = np.float32([0.5, 0.0])
+    command = np.float32([0.5, 0.0, 0.0])
     paths = make_paths(config, theta, args.paths)
 
     rows = []
