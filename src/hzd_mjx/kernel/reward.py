@@ -59,14 +59,15 @@ def centre_of_mass(cfg, foot_pos, com_pos):
 def orientation(cfg, rpy, heading_d):
     """Roll and pitch, and the heading error wrap(yaw - heading_d) (heading_d the commanded heading, rad)."""
     yaw_error = frames.wrap_angle(rpy[2] - heading_d)
-    return _kernel(cfg.orientation_scale, rpy[0] * rpy[0] + rpy[1] * rpy[1] + yaw_error * yaw_error)
+    squares = rpy[0] * rpy[0] + rpy[1] * rpy[1] + rpy[2] * rpy[2]
+    return _kernel(cfg.orientation_scale, squares + (yaw_error * yaw_error - rpy[2] * rpy[2]))
 
 
 @numba.njit(cache=True, inline="always")
 def angular_velocity(cfg, angvel, yaw_rate):
     """The body-frame angular velocity, its z component against the commanded yaw rate (rad/s)."""
-    wz = angvel[2] - yaw_rate
-    return _kernel(cfg.angvel_scale, angvel[0] * angvel[0] + angvel[1] * angvel[1] + wz * wz)
+    squares = angvel[0] * angvel[0] + angvel[1] * angvel[1] + angvel[2] * angvel[2]
+    return _kernel(cfg.angvel_scale, squares + yaw_rate * (yaw_rate - 2.0 * angvel[2]))
 
 
 @numba.njit(cache=True, inline="always")

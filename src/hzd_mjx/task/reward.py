@@ -69,15 +69,17 @@ def orientation(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque
                 heading_d: jax.Array) -> jax.Array:
     """Upright, heading kept: roll^2 + pitch^2 + wrap(yaw - heading_d)^2 (heading_d the commanded heading, rad)."""
     rpy, _ = _heading(robot)
-    error = rpy.at[2].set(frames.wrap_angle(rpy[2] - jnp.asarray(heading_d, rpy.dtype)))
-    return _kernel(cfg.orientation_scale, jnp.sum(error**2))
+    yaw_error = frames.wrap_angle(rpy[2] - jnp.asarray(heading_d, rpy.dtype))
+    # The paper's sum with the yaw's square swapped for the heading error's: the same numbers where they are equal.
+    return _kernel(cfg.orientation_scale, jnp.sum(rpy**2) + (yaw_error**2 - rpy[2] ** 2))
 
 
 def angular_velocity(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
                      heading_d: jax.Array) -> jax.Array:
     """The pelvis' angular velocity (body frame), its z component against the commanded yaw rate command[2]."""
-    error = robot.pelvis_angvel.at[2].add(-command[2].astype(robot.pelvis_angvel.dtype))
-    return _kernel(cfg.angvel_scale, jnp.sum(error**2))
+    angvel, yaw_rate = robot.pelvis_angvel, command[2].astype(robot.pelvis_angvel.dtype)
+    # |w|^2 with wz^2 swapped for (wz - yaw_rate)^2 = wz^2 + yaw_rate (yaw_rate - 2 wz): the paper's numbers at yaw_rate 0.
+    return _kernel(cfg.angvel_scale, jnp.sum(angvel**2) + yaw_rate * (yaw_rate - 2.0 * angvel[2]))
 
 
 def foot_distance(cfg: RewardConfig, robot: RobotState, command: jax.Array, torque: jax.Array,
