@@ -4,9 +4,8 @@ The controller state is the float row `row` and the int row `ist` (`kernel.state
 `ControllerState`); `w` is the tick's scratch row; cfg the kernel's scalars (`core.KernelConfig`), tables its
 arrays (`core.KernelTables`). The step clock and the commanded heading are float32, as the JAX tick's (the
 same ticks swap legs and capture v[k], the heading does not drift apart over an episode); everything else
-float64. The steps, their order and the equations are
-those of `hzd.controller.tick`, whose docstring explains them (impact invariance, the end postures, the
-leaks, the lateral derivative).
+float64. The steps, their order and the equations are those of `hzd.controller.tick`, whose docstring explains
+them (impact invariance, the end postures, the leaks, the lateral derivative, turning).
 """
 
 from __future__ import annotations
