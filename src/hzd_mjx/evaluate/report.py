@@ -28,6 +28,8 @@ def describe_result(key: str, result: dict) -> str:
         error = result["tracking_error"]
         tracking = (f", |vx err| {error['vx_mps']:.3f} m/s, |vy err| {error['vy_mps']:.3f} m/s"
                     if error["vx_mps"] is not None else "")
+        if error.get("yaw_rate_radps") is not None:
+            tracking += f", |yaw rate err| {error['yaw_rate_radps']:.3f} rad/s"
         return f"{key}: {'FELL at' if result['fell'] else 'survived'} {result['survived_s']:.2f} s{tracking}"
     if "max_force_N" in result:
         return f"{key}: {result['max_force_N']} N ({result['status']}, {result['num_calls']} runs)"
