@@ -340,7 +340,7 @@ def test_width_and_lean_leaks_shrink_the_carried_hip_rolls(tick_fns, theta):
     for i in range(1, 1101):
         t = i * DT
         robot = synthetic_robot(t, _joint_trajectory(t)).replace(pelvis_linvel=jnp.array([0.1, 0.2 * np.sin(9.0 * t), 0.0]))
-        state, _ = tick(theta, state, robot, jnp.array([0.3, -0.1]))
+        state, _ = tick(theta, state, robot, jnp.array([0.3, -0.1, 0.0]))
         if int(state.step_count) != int(previous.step_count):
             nominal = np.asarray(controller.end_posture(previous))
             carried = np.asarray(state.step_mirror_q)
