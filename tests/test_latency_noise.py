@@ -121,7 +121,7 @@ def test_the_noise_reaches_the_policy_inputs():
     robot = RobotState(time_s=jnp.float32(0.2), pelvis_pos=jnp.array([0.0, 0.0, 0.95]), pelvis_quat=jnp.array([1.0, 0, 0, 0]),
                        pelvis_linvel=jnp.array([0.1, 0.02, 0.0]), pelvis_angvel=jnp.array([0.01, -0.02, 0.03]),
                        joint_q=jnp.zeros(14), joint_dq=jnp.zeros(14), foot_pos=jnp.zeros((2, 3)), com_pos=jnp.zeros(3))
-    command = jnp.array([0.3, 0.0])
+    command = jnp.array([0.3, 0.0, 0.0])
     state = jcontroller.init_state(config.controller, robot, command)
     value = noise.input_noise(jnp.uint32(77), 100, 1.0)
     low, high = input_ranges(config.policy)
