@@ -1,6 +1,7 @@
 """Evaluation scores the code that trained: the numba kernel's recorded runs of the shipped policy agree with
-the JAX reference tick's on the paper's fixed-speed (20 s) and varying-speed (30 s) scenarios, on the full
-model at the paper's rates, each at batch 1."""
+the JAX reference tick's on the paper's fixed-speed (20 s) and varying-speed (30 s) scenarios, and on the first
+second of a turning circle (which the shipped policy, trained without turning, survives), on the full model at the
+paper's rates, each at batch 1."""
 
 from __future__ import annotations
 
@@ -21,13 +22,14 @@ TRACKING_TOLERANCE_MPS = 0.005  # the evaluation issue's bound between the two t
 # The varying-speed paths agree to 1e-5 m until here at least: the shipped policy's until 29.5 s (3.8e-5 m at most
 # over the 30 s, measured), the 1 kHz recipe's seed 0 until 10.18 s (1.2 mm at most).
 PATHS_AGREE_S = 10.0
+TURNING = scenarios.Scenario("turning_parity", 1.0, (scenarios.Command(0.0, 0.5, 0.0, 0.3),))
 
 
 @pytest.fixture(scope="module")
 def runs():
     theta, config_dict, _ = checkpoint.load_params(SHIPPED)
     config = suite.eval_config(config_lib.from_dict(config_dict))
-    chosen = [scenarios.builtin_scenarios()[name] for name in NAMES]
+    chosen = [scenarios.builtin_scenarios()[name] for name in NAMES] + [TURNING]
     # Batch 1: one simulation per run, as a robot's controller runs (the export, the play loop).
     return chosen, {tick: [runner.simulate_batch([scenario], np.asarray(theta), config, tick=tick)[0]
                            for scenario in chosen] for tick in runner.TICKS}
@@ -80,4 +82,7 @@ def test_the_recorded_trajectories_hold_the_same_samples(runs):
         np.testing.assert_allclose(ours.pelvis_pos[early], reference.pelvis_pos[early], atol=1e-4)
         np.testing.assert_allclose(ours.joint_q[early], reference.joint_q[early], atol=1e-3)
     commands = trajectories["numba"][1].cmd
-    assert {tuple(np.round(c, 3)) for c in commands} == {(c.vx, c.vy) for c in chosen[1].commands}
+    assert {tuple(np.round(c, 3)) for c in commands} == {(c.vx, c.vy, c.yaw_rate) for c in chosen[1].commands}
+    np.testing.assert_array_equal(trajectories["numba"][2].cmd[:, 2], np.float32(0.3))
+    turned = [np.unwrap(trajectories[tick][2].rpy[:, 2])[-1] for tick in runner.TICKS]
+    assert turned[0] == pytest.approx(turned[1], abs=1e-4) and turned[0] > 0.1, turned  # it turned, alike on both
