@@ -20,6 +20,7 @@ JAX_KEYS = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_
 
 def _run(env_changes: dict[str, str]) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in (*JAX_KEYS, compile_cache.ENV, "XDG_CACHE_HOME")}
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # PROGRAM compiles in milliseconds: cache it anyway
     env.update(env_changes)
     return subprocess.run([sys.executable, "-c", PROGRAM], capture_output=True, text=True, timeout=120, env=env)
 

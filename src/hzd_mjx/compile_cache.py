@@ -7,7 +7,9 @@ imported, and sets JAX's own environment variables, which the processes they sta
 
 - the cache folder: $HZD_MJX_COMPILE_CACHE if set (`off` turns the cache off), else
   $XDG_CACHE_HOME/hzd_mjx/xla (default ~/.cache/hzd_mjx/xla); a JAX_COMPILATION_CACHE_DIR already set wins;
-- every compile is cached, whatever its duration, in at most CACHE_MAX_BYTES (least recently used go first);
+- compiles of 1 s or more are cached (JAX's own threshold: caching the many tiny compiles of eager MJX
+  calls cost more than it saved, 177 s against 101 s in one test), in at most CACHE_MAX_BYTES (least
+  recently used go first);
 - XLA's C++ log shows errors only (TF_CPP_MIN_LOG_LEVEL=2, unless set): loading a cached program logs a
   warning line per program ("Assume version compatibility"), which would bury a run's own output.
 
@@ -45,11 +47,9 @@ def configure() -> str | None:
         return None
     folder = str(folder)
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", folder)
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(CACHE_MAX_BYTES))
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     jax = sys.modules.get("jax")
     if jax is not None:
         jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return os.environ["JAX_COMPILATION_CACHE_DIR"]
